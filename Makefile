@@ -1,0 +1,37 @@
+# The two commands of a newcomer: `make demo` and `make test`. Each builds its own
+# virtual environment in .venv/ from the pinned requirements.txt.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+export PYTHONDONTWRITEBYTECODE = 1
+
+.PHONY: venv test demo bench lock clean bags
+
+$(STAMP): requirements.txt setup.py setup.cfg package.xml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+test: $(STAMP)
+	$(PY) -m pytest -q -p no:cacheprovider test
+
+demo: $(STAMP)
+	$(VENV)/bin/ms-demo
+
+bench: $(STAMP)
+	$(VENV)/bin/ms-bench
+
+bags: $(STAMP)
+	$(PY) -m ms_ros.synth.make_bundled_bags
+
+lock: $(STAMP)
+	(echo "# The one place where versions are pinned (a full lock of the venv that make creates)."; \
+	 echo "# Regenerate: make lock"; $(PY) -m pip freeze | grep -v '^-e' | grep -vi '^ms.ros') > requirements.txt
+
+clean:
+	rm -rf $(VENV) build *.egg-info out

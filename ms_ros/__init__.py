@@ -1,0 +1,1 @@
+"""ms_ros: online multibody motion segmentation for ROS 2."""

@@ -1,0 +1,1 @@
+"""rosbag2 / mcap / ROS 1 bag reading and writing."""

@@ -1,0 +1,1 @@
+"""Pure numpy/scipy segmentation math. Nothing below this package imports rclpy."""

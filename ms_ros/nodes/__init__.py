@@ -1,0 +1,1 @@
+"""rclpy nodes: thin shells around core/ and tracking/."""

@@ -1,0 +1,1 @@
+"""KLT feature tracking as plain classes (OpenCV, no rclpy)."""

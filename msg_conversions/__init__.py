@@ -1,0 +1,1 @@
+"""numpy <-> ROS message conversions. No node code lives here."""

@@ -1,0 +1,27 @@
+"""Shared pytest fixtures and hermetic ROS settings for every test process."""
+import os
+import pathlib
+
+import pytest
+
+# Keep DDS traffic on this host and out of other test runs' way.
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
+os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+HOPKINS_DIR = pathlib.Path(os.environ.get(
+    'MS_ROS_HOPKINS_DIR', REPO.parent / 'shared' / 'data' / 'hopkins155-dev'))
+
+
+@pytest.fixture(scope='session')
+def hopkins_dir():
+    """The Hopkins155 development half; the test skips where it is absent."""
+    if not HOPKINS_DIR.is_dir() or not any(HOPKINS_DIR.glob('*_truth.mat')):
+        pytest.skip(f'Hopkins155 data not found at {HOPKINS_DIR}')
+    return HOPKINS_DIR
+
+
+@pytest.fixture(scope='session')
+def repo_root():
+    return REPO
