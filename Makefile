@@ -31,7 +31,8 @@ bags: $(STAMP)
 
 lock: $(STAMP)
 	(echo "# The one place where versions are pinned (a full lock of the venv that make creates)."; \
-	 echo "# Regenerate: make lock"; $(PY) -m pip freeze | grep -v '^-e' | grep -vi '^ms.ros') > requirements.txt
+	 echo "# Regenerate: make lock"; \
+	 $(PY) -m pip freeze --all | grep -v '^-e' | grep -vi '^ms.ros' | grep -v '^pip==') > requirements.txt
 
 clean:
 	rm -rf $(VENV) build *.egg-info out
