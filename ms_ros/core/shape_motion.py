@@ -1,0 +1,258 @@
+"""Shape and motion of one rigid object by factorization (Costeira & Kanade 1998, section 2.2).
+
+Gauge (the factorization fixes rotations only up to R_f -> R_f G for one orthogonal G):
+rotations are expressed relative to frame 0, so rotations[0] = I and shape is the
+object in the camera axes of frame 0, centred on its centroid. Orthography leaves one
+more ambiguity, the depth mirror (Necker reversal): R_f -> D R_f D, shape -> D shape with
+D = diag(1, 1, -1) reproduces every image exactly. We pick the mirror whose shape has a
+non-negative third moment of depth, sum_p z_p^3 >= 0, one choice for all frames.
+Relative rotations R_f R_0^T are therefore comparable to ground truth up to that mirror.
+
+Degeneracies (section 8): a plane (registered rank 2) keeps a tilt-sign ambiguity in
+every frame under orthography; it is resolved by smooth motion (_continuous_mirrors)
+and is unreliable where the plane passes through the fronto-parallel pose or turns
+little. Lines, translating objects, weak-perspective planes, fewer than 4 fully
+observed points or fewer than 3 frames leave the rotation undetermined: identity.
+
+Translations: (u_bar_f, v_bar_f, 0) under orthography (eq. 14: the origin at the centroid
+makes the translation column of M the image centroid). Under weak perspective the
+scales s_f (mean 1) give (u_bar_f / s_f, v_bar_f / s_f, 1 / s_f): the depth as a
+multiple of the mean depth, which is all an affine camera tells.
+"""
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ms_ros.core.rank import noise_energy, rank_from_singular_values
+
+_MIRROR = np.diag([1.0, 1.0, -1.0])
+
+
+@dataclass
+class ObjectMotion:
+    """Per-object motion and shape; never NaN (section 2.2)."""
+
+    rotations: np.ndarray      # (F, 3, 3) proper rotations, object -> camera optical frame
+    translations: np.ndarray   # (F, 3) centroid; depth only up to the affine camera's scale
+    shape: np.ndarray          # (3, P) points about the centroid, frame-0 camera axes
+    rank: int                  # rank of the registered measurements (0..3)
+    degenerate: str            # 'general' | 'planar' | 'linear' | 'translational'
+    scales: np.ndarray = field(default=None)  # (F,) weak-perspective scale s_f (1 = orthographic)
+    residual: float = 0.0      # rms image reprojection error, pixels
+
+
+def _constraint_rows(a, b):
+    """Coefficients g with a L b^T = g . l for symmetric L, l = (L11, L12, L13, L22, L23, L33)."""
+    return np.stack([a[:, 0] * b[:, 0], a[:, 0] * b[:, 1] + a[:, 1] * b[:, 0],
+                     a[:, 0] * b[:, 2] + a[:, 2] * b[:, 0], a[:, 1] * b[:, 1],
+                     a[:, 1] * b[:, 2] + a[:, 2] * b[:, 1], a[:, 2] * b[:, 2]], axis=1)
+
+
+def metric_upgrade(M_hat, camera='orthographic'):
+    """A with M = M_hat A satisfying the rotation constraints in least squares (eqs. 10-11).
+
+    L = A A^T is solved linearly; A follows from the eigen-decomposition of L with negative
+    eigenvalues clipped to zero. Weak perspective (scaled orthography) replaces the unit
+    norms by equal norms per frame and fixes the mean squared scale to 1.
+    """
+    F = M_hat.shape[0] // 2
+    a, b = M_hat[:F], M_hat[F:]
+    gaa, gbb, gab = _constraint_rows(a, a), _constraint_rows(b, b), _constraint_rows(a, b)
+    if camera == 'orthographic':
+        G = np.vstack([gaa, gbb, gab])
+        rhs = np.concatenate([np.ones(2 * F), np.zeros(F)])
+    elif camera == 'weak-perspective':
+        # The scale equation is one row against 2F: weight it like F rows.
+        norm = np.sqrt(F) * (gaa + gbb).sum(axis=0) / (2 * F)
+        G = np.vstack([gaa - gbb, gab, norm])
+        rhs = np.concatenate([np.zeros(2 * F), [np.sqrt(F)]])
+    else:
+        raise ValueError(f"camera must be 'orthographic' or 'weak-perspective', got {camera!r}")
+    l = np.linalg.lstsq(G, rhs, rcond=None)[0]
+    L = np.array([[l[0], l[1], l[2]], [l[1], l[3], l[4]], [l[2], l[4], l[5]]])
+    w, E = np.linalg.eigh(L)
+    return E * np.sqrt(np.clip(w, 0.0, None))
+
+
+def planar_metric_upgrade(M_hat):
+    """B with M_hat B = the in-plane columns of the rotation rows of a planar object (section 8).
+
+    For a plane, W* = M_hat S_hat has rank 2 and M_hat B holds the first two columns of
+    i_f, j_f: the leading 2 x 2 block N_f of a rotation (in the object's plane axes),
+    whose largest singular value is exactly 1. L = B B^T solves
+    lambda_max(A_f L A_f^T) = 1 for every frame (A_f = rows f, F+f of M_hat) in least
+    squares (the rank-2 counterpart of eqs. 10-11). Orthographic only: with a free scale
+    per frame (weak perspective) these constraints vanish.
+    """
+    from scipy.optimize import least_squares
+
+    F = M_hat.shape[0] // 2
+    A = np.stack([M_hat[:F], M_hat[F:]], axis=1)                     # (F, 2, 2)
+
+    def residual(l):
+        L = np.array([[l[0], l[1]], [l[1], l[2]]])
+        N = A @ L @ np.transpose(A, (0, 2, 1))
+        half_tr = 0.5 * (N[:, 0, 0] + N[:, 1, 1])
+        det = N[:, 0, 0] * N[:, 1, 1] - N[:, 0, 1] ** 2
+        return half_tr + np.sqrt(np.maximum(half_tr ** 2 - det, 0.0)) - 1.0
+
+    # det(I - A L A^T) = 1 - tr(A^T A L) + det(A)^2 det(L) = 0 is linear in (L, det L):
+    # solve it with det L as a free unknown, then refine on the exact constraint.
+    AtA = np.einsum('fij,fik->fjk', A, A)
+    G = np.column_stack([AtA[:, 0, 0], 2 * AtA[:, 0, 1], AtA[:, 1, 1], -np.linalg.det(A) ** 2])
+    l0 = np.linalg.lstsq(G, np.ones(F), rcond=None)[0][:3]
+    l = least_squares(residual, l0, method='lm').x
+    w, E = np.linalg.eigh(np.array([[l[0], l[1]], [l[1], l[2]]]))
+    return E * np.sqrt(np.clip(w, 0.0, None))
+
+
+def _complete_planar_rows(N):
+    """Rotation rows (F, 3) i_f, j_f from their in-plane parts N_f (F, 2, 2), i_z >= 0."""
+    n_i, n_j = N[:, 0], N[:, 1]
+    iz = np.sqrt(np.clip(1.0 - np.sum(n_i ** 2, axis=1), 0.0, None))
+    jz_mag = np.sqrt(np.clip(1.0 - np.sum(n_j ** 2, axis=1), 0.0, None))
+    # i . j = 0 fixes the sign of j_z relative to i_z (i_z j_z = -n_i . n_j).
+    sign = np.where(np.sum(n_i * n_j, axis=1) > 0, -1.0, 1.0)
+    jz = sign * jz_mag
+    return np.column_stack([n_i, iz]), np.column_stack([n_j, jz])
+
+
+def _continuous_mirrors(R):
+    """Per-frame choice between R_f and D R_f D (the plane's tilt sign) that moves smoothly.
+
+    Each choice is compared with the constant-velocity prediction R_{f-1} R_{f-2}^T R_{f-1}
+    (with R_{f-1} itself at frame 1): where the plane passes through the fronto-parallel
+    pose both branches touch, and only the rate of turn tells them apart.
+    """
+    R = R.copy()
+    for f in range(1, R.shape[0]):
+        pred = R[f - 1] if f == 1 else R[f - 1] @ R[f - 2].T @ R[f - 1]
+        flipped = _MIRROR @ R[f] @ _MIRROR
+        if np.sum((flipped - pred) ** 2) < np.sum((R[f] - pred) ** 2):
+            R[f] = flipped
+    return R
+
+
+def _nearest_rotation(R):
+    """Closest proper rotations to (..., 3, 3) matrices (SVD projection onto SO(3))."""
+    U, _, Vt = np.linalg.svd(R)
+    d = np.sign(np.linalg.det(U @ Vt))
+    d[d == 0] = 1.0
+    U[..., :, 2] *= d[..., None]
+    return U @ Vt
+
+
+def _rotations_from_rows(M):
+    """R_f from rows i_f, j_f of M completed by k_f = i_f x j_f; the scales |i_f|, |j_f|."""
+    F = M.shape[0] // 2
+    i, j = M[:F], M[F:]
+    ni, nj = np.linalg.norm(i, axis=1), np.linalg.norm(j, axis=1)
+    scales = 0.5 * (ni + nj)
+    ok = (ni > 1e-12) & (nj > 1e-12)
+    i_u = np.where(ok[:, None], i / np.where(ok, ni, 1.0)[:, None], [1.0, 0.0, 0.0])
+    j_u = np.where(ok[:, None], j / np.where(ok, nj, 1.0)[:, None], [0.0, 1.0, 0.0])
+    R = _nearest_rotation(np.stack([i_u, j_u, np.cross(i_u, j_u)], axis=1))
+    return R, np.where(ok, scales, 1.0)
+
+
+def _shape_from_motion(R, scales, C):
+    """Least-squares 3-D points given the projection rows s_f [i_f; j_f] (eq. 4 with M known)."""
+    M = np.concatenate([scales[:, None] * R[:, 0], scales[:, None] * R[:, 1]], axis=0)
+    Wr = np.concatenate([C[:, :, 0], C[:, :, 1]], axis=0)
+    return np.linalg.lstsq(M, Wr, rcond=None)[0]
+
+
+def recover_shape_and_motion(X_obj, camera='orthographic', sigma=1.0, T=1.0):
+    """Rotations, translations and shape of one rigid object from X_obj (F, P, 2) (section 2.2).
+
+    Registered measurements: the origin sits at the object's centroid (p_bar = 0), so the
+    translation column of M is the image centroid w_bar (eqs. 12-14) and is removed from W;
+    the rest W* = M S has rank 3, factorised by SVD (eqs. 5-6) and upgraded to metric by
+    eqs. 10-11. The rank (and so the degeneracy, section 8) comes from the noise model of
+    section 9 with pixel std sigma (scalar or (P,)). Only fully observed points enter the factorization;
+    the others get their 3-D position by least squares on their observed frames.
+    """
+    X = np.asarray(X_obj, dtype=float)
+    if X.ndim != 3 or X.shape[2] != 2:
+        raise ValueError(f'trajectories must have shape (F, P, 2), got {X.shape}')
+    if camera not in ('orthographic', 'weak-perspective'):
+        raise ValueError(f"camera must be 'orthographic' or 'weak-perspective', got {camera!r}")
+    F, P, _ = X.shape
+    observed = np.isfinite(X).all(axis=2)
+    complete = observed.all(axis=0)
+    Xc = X[:, complete]
+    n = Xc.shape[1]
+    ones = np.ones(F)
+    identity = np.broadcast_to(np.eye(3), (F, 3, 3)).copy()
+    if n:
+        centroid = Xc.mean(axis=1)                                   # w_bar, eq. 12
+    elif observed.any():
+        counts = np.maximum(observed.sum(axis=1), 1)[:, None]
+        centroid = np.where(observed[..., None], X, 0.0).sum(axis=1) / counts
+        centroid[~observed.any(axis=1)] = np.nanmean(X[observed], axis=0)
+    else:
+        centroid = np.zeros((F, 2))
+    C = Xc - centroid[:, None, :]                                    # registered points
+    Wr = np.concatenate([C[:, :, 0], C[:, :, 1]], axis=0)            # W* (2F x n)
+
+    rank, degenerate = 0, 'translational'
+    if F >= 2 and n >= 2:
+        # n points about their centroid leave n - 1 degrees of freedom per row.
+        sig = np.asarray(sigma, dtype=float)
+        sig = sig[complete] if sig.ndim else sig                     # per-point std (P,)
+        noise = noise_energy(sig, F, n) * (n - 1) / n
+        motion = C - C.mean(axis=0)
+        if np.sum(motion ** 2) > T * noise:
+            s = np.linalg.svd(Wr, compute_uv=False)
+            rank = rank_from_singular_values(s, noise, T, min_rank=1, max_rank=3)
+            degenerate = {3: 'general', 2: 'planar', 1: 'linear'}[rank]
+
+    scales = ones.copy()
+    # A plane's rotations follow from orthographic views only (planar_metric_upgrade).
+    plane_solvable = degenerate == 'planar' and camera == 'orthographic' and F >= 3 and n >= 4
+    if degenerate == 'general':
+        U, s, _ = np.linalg.svd(Wr, full_matrices=False)
+        M_hat = U[:, :3] * np.sqrt(s[:3])                            # eq. 6
+        M = M_hat @ metric_upgrade(M_hat, camera)                    # eqs. 9-11
+        R, scales = _rotations_from_rows(M)
+        scales = ones.copy() if camera == 'orthographic' else scales / scales.mean()
+    elif plane_solvable:
+        U, s, _ = np.linalg.svd(Wr, full_matrices=False)
+        M_hat = U[:, :2] * np.sqrt(s[:2])
+        B = planar_metric_upgrade(M_hat)
+        i, j = _complete_planar_rows(np.stack([M_hat[:F] @ B, M_hat[F:] @ B], axis=1))
+        R = _continuous_mirrors(_nearest_rotation(np.stack([i, j, np.cross(i, j)], axis=1)))
+    if degenerate == 'general' or plane_solvable:
+        R = R @ R[0].T                                               # gauge: R_0 = I
+        shape = _shape_from_motion(R, scales, C)
+        if np.sum(shape[2] ** 3) < 0:                                # the depth mirror
+            R = _MIRROR @ R @ _MIRROR
+            shape = _MIRROR @ shape
+    else:
+        # Rotation undetermined (section 8): identity, shape as seen in frame 0.
+        R = identity
+        shape = np.vstack([C[0].T, np.zeros((1, n))]) if F else np.zeros((3, n))
+
+    full_shape = np.zeros((3, P))
+    full_shape[:, complete] = shape
+    _fill_partial_shape(X, observed, complete, centroid, R, scales, full_shape)
+
+    translations = np.zeros((F, 3))
+    translations[:, :2] = centroid / scales[:, None]
+    if camera == 'weak-perspective':
+        translations[:, 2] = 1.0 / scales                           # depth / mean depth
+    proj = scales[:, None, None] * np.einsum('fij,jp->fpi', R[:, :2], shape)
+    residual = float(np.sqrt(np.mean((proj - C) ** 2))) if C.size else 0.0
+    return ObjectMotion(rotations=R, translations=translations, shape=full_shape, rank=rank,
+                        degenerate=degenerate, scales=scales, residual=residual)
+
+
+def _fill_partial_shape(X, observed, complete, centroid, R, scales, shape):
+    """3-D points of partly observed features by least squares on their observed frames."""
+    for p in np.flatnonzero(~complete):
+        rows = observed[:, p]
+        if rows.sum() < 2:
+            continue
+        M = np.concatenate([scales[rows, None] * R[rows, 0], scales[rows, None] * R[rows, 1]])
+        c = X[rows, p] - centroid[rows]
+        shape[:, p] = np.linalg.lstsq(M, np.concatenate([c[:, 0], c[:, 1]]), rcond=None)[0]

@@ -1,0 +1,153 @@
+"""Shape and motion of one rigid object (Costeira & Kanade 1998, section 2.2)."""
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from ms_ros.core.shape_motion import ObjectMotion, metric_upgrade, recover_shape_and_motion
+
+MIRROR = np.diag([1.0, 1.0, -1.0])
+
+
+def rigid_body(seed, F=30, P=40, noise=0.1, scales=None, planar=False, spin=0.8):
+    """(F, P, 2) pixels of a random body rotating and translating; true R (F,3,3) and S (3,P)."""
+    rng = np.random.default_rng(seed)
+    S = rng.uniform(-100, 100, (3, P))
+    if planar:
+        S[2] = 0.0
+    S -= S.mean(axis=1, keepdims=True)
+    t = np.linspace(0.0, 1.0, F)
+    R = (Rotation.from_rotvec(np.outer(t, rng.normal(size=3) * spin))
+         * Rotation.random(random_state=seed)).as_matrix()
+    s = np.ones(F) if scales is None else scales
+    centre = rng.uniform(200, 400, 2) + np.outer(t, [20.0, -10.0])
+    X = s[:, None, None] * np.einsum('fij,jp->fpi', R[:, :2], S) + centre[:, None, :]
+    return X + rng.normal(scale=noise, size=X.shape), R, S, centre
+
+
+def relative_rotation_error_deg(R_est, R_true):
+    """Largest angle between R_f R_0^T and the truth, under the better of the two depth mirrors."""
+    rel_true = R_true @ R_true[0].T
+    errors = []
+    for D in (np.eye(3), MIRROR):
+        rel = D @ (R_est @ R_est[0].T) @ D
+        cos = (np.trace(rel @ np.transpose(rel_true, (0, 2, 1)), axis1=1, axis2=2) - 1) / 2
+        errors.append(np.degrees(np.arccos(np.clip(cos, -1, 1))).max())
+    return min(errors)
+
+
+def assert_proper_rotations(R):
+    np.testing.assert_allclose(R @ np.transpose(R, (0, 2, 1)), np.broadcast_to(np.eye(3), R.shape), atol=1e-9)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-9)
+
+
+@pytest.mark.parametrize('seed', range(4))
+def test_orthographic_rotations_shape_and_translation(seed):
+    X, R, S, centre = rigid_body(seed)
+    m = recover_shape_and_motion(X, sigma=0.1)
+    assert isinstance(m, ObjectMotion)
+    assert m.degenerate == 'general' and m.rank == 3
+    assert m.rotations.shape == (30, 3, 3) and m.translations.shape == (30, 3) and m.shape.shape == (3, 40)
+    assert_proper_rotations(m.rotations)
+    np.testing.assert_allclose(m.rotations[0], np.eye(3), atol=1e-12)    # gauge: frame 0
+    assert relative_rotation_error_deg(m.rotations, R) < 1.0
+    # Metric shape: the truth in frame-0 camera axes, up to the depth mirror.
+    S0 = R[0] @ S
+    err = min(np.abs(D @ m.shape - S0).max() for D in (np.eye(3), MIRROR))
+    assert err < 1.0                                                     # pixels, on a 200-pixel body
+    assert np.sum(m.shape[2] ** 3) >= 0                                  # the documented mirror choice
+    np.testing.assert_allclose(m.translations[:, :2], centre, atol=0.1)  # centroid, eq. 14
+    assert m.residual < 0.15
+
+
+def test_weak_perspective_scales_and_rotations():
+    F = 30
+    scales = 1.0 + 0.4 * np.linspace(0, 1, F)
+    X, R, S, _ = rigid_body(7, F=F, scales=scales)
+    m = recover_shape_and_motion(X, camera='weak-perspective', sigma=0.1)
+    assert m.degenerate == 'general'
+    assert relative_rotation_error_deg(m.rotations, R) < 1.0
+    np.testing.assert_allclose(m.scales / m.scales[0], scales / scales[0], rtol=2e-3)
+    np.testing.assert_allclose(m.translations[:, 2] * m.scales, 1.0)
+    # Orthography cannot explain the zoom.
+    assert recover_shape_and_motion(X, sigma=0.1).residual > 5 * m.residual
+
+
+def test_metric_upgrade_undoes_an_affine_ambiguity():
+    _, R, S, _ = rigid_body(3, noise=0.0)
+    M = np.concatenate([R[:, 0], R[:, 1]])                               # true 2F x 3 motion
+    B = np.array([[2.0, 0.3, -1.0], [0.1, 0.5, 0.2], [0.7, -0.4, 1.5]])
+    A = metric_upgrade(M @ B)
+    M_rec = M @ B @ A
+    G = np.linalg.lstsq(M, M_rec, rcond=None)[0]                         # M_rec = M G, G orthogonal
+    np.testing.assert_allclose(G @ G.T, np.eye(3), atol=1e-9)
+    with pytest.raises(ValueError, match='camera'):
+        metric_upgrade(M, camera='perspective')
+
+
+def test_degenerate_groups_give_no_nan():
+    planar, *_ = rigid_body(1, planar=True)
+    translating = np.repeat(planar[:1], 30, axis=0) + np.arange(30.0)[:, None, None]
+    rng = np.random.default_rng(0)
+    line_pts = np.outer([1.0, 0.5, 0.2], rng.uniform(-50, 50, 10))
+    R = Rotation.from_rotvec(np.outer(np.linspace(0, 1, 20), [0.1, 0.9, 0.3])).as_matrix()
+    linear = np.einsum('fij,jp->fpi', R[:, :2], line_pts) + 300.0
+    cases = {'planar': (planar, 'planar'), 'translating': (translating, 'translational'),
+             'linear': (linear, 'linear'), 'three points': (planar[:, :3], 'planar'),
+             'one point': (planar[:, :1], 'translational'), 'one frame': (planar[:1], 'translational')}
+    for name, (X, kind) in cases.items():
+        m = recover_shape_and_motion(X, sigma=0.1)
+        assert m.degenerate == kind, name
+        for value in (m.rotations, m.translations, m.shape, m.scales):
+            assert np.isfinite(value).all(), name
+        assert_proper_rotations(m.rotations)
+        if name != 'planar':   # undetermined: identity
+            np.testing.assert_allclose(m.rotations, np.broadcast_to(np.eye(3), m.rotations.shape))
+
+
+def test_partly_observed_points_get_a_position():
+    X, R, S, _ = rigid_body(2)
+    X[:10, 0] = np.nan
+    X[:, 1] = np.nan
+    m = recover_shape_and_motion(X, sigma=0.1)
+    assert np.isfinite(m.shape).all() and np.isfinite(m.rotations).all()
+    full = recover_shape_and_motion(X[:, 2:], sigma=0.1)
+    assert relative_rotation_error_deg(m.rotations, R) < 1.0
+    # Complete points alone fix the factorization; the partial one is placed afterwards.
+    np.testing.assert_allclose(m.shape[:, 2:], full.shape, atol=1e-9)
+    # The origin is the centroid of the fully observed points.
+    truth0 = R[0] @ (S[:, 0] - S[:, 2:].mean(axis=1))
+    assert min(np.abs(D @ m.shape[:, 0] - truth0).max() for D in (np.eye(3), MIRROR)) < 1.5
+    np.testing.assert_array_equal(m.shape[:, 1], 0.0)
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match=r'\(F, P, 2\)'):
+        recover_shape_and_motion(np.zeros((4, 5)))
+    with pytest.raises(ValueError, match='camera'):
+        recover_shape_and_motion(np.zeros((4, 5, 2)), camera='pinhole')
+
+
+def test_planar_object_rotations_section_8():
+    """Planes are ill-conditioned (tilt sign per frame, weak constraints): most, not all, succeed."""
+    errors = []
+    for seed in range(10):
+        X, R, S, _ = rigid_body(seed, planar=True, noise=0.05)
+        m = recover_shape_and_motion(X, sigma=0.05)
+        assert m.degenerate == 'planar' and m.rank == 2
+        assert_proper_rotations(m.rotations)
+        np.testing.assert_allclose(m.rotations[0], np.eye(3), atol=1e-12)
+        # The plane comes back flat: its points span two directions only.
+        assert np.linalg.svd(m.shape, compute_uv=False)[2] / np.sqrt(40) < 0.5   # rms px off-plane
+        assert m.residual < 0.25                                     # pixels, noise 0.05
+        errors.append(relative_rotation_error_deg(m.rotations, R))
+    assert sum(e < 2.0 for e in errors) >= 8, np.round(errors, 2)   # measured 8 of 10
+    # Noise-free, the plane's rotations are exact.
+    X, R, _, _ = rigid_body(7, planar=True, noise=0.0)
+    assert relative_rotation_error_deg(recover_shape_and_motion(X, sigma=1e-3).rotations, R) < 1e-3
+
+
+def test_noise_model_decides_the_degeneracy():
+    X, _, _, _ = rigid_body(5, noise=0.1)
+    assert recover_shape_and_motion(X, sigma=np.full(40, 0.1)).degenerate == 'general'
+    # Declared noise far above the motion: nothing is distinguishable from a translation.
+    assert recover_shape_and_motion(X, sigma=np.full(40, 500.0)).degenerate == 'translational'
