@@ -4,6 +4,9 @@ import pathlib
 
 import pytest
 
+# One BLAS thread, as in the nodes (see ms_ros/__init__.py); set before numpy loads.
+for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
+    os.environ.setdefault(_var, '1')
 # Keep DDS traffic on this host and out of other test runs' way.
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
