@@ -1,0 +1,23 @@
+# tracker_node parameters (defaults). Ranges and meanings: `ros2 param describe`, or
+# ms_ros/nodes/tracker_node.py (_PARAMS). Topic and QoS parameters are read once at start.
+tracker_node:
+  ros__parameters:
+    image_topic: /camera/image_raw        # a .../compressed topic selects CompressedImage
+    compressed: false
+    camera_info_topic: /camera/camera_info  # "" = none
+    features_topic: /features
+    image_qos: sensor_data                # sensor_data | reliable | best_effort
+    image_queue_depth: 1                  # 1: keep only the newest frame (flat latency)
+    publish_debug_image: false
+    debug_image_topic: /tracker/image
+    diagnostics_period: 1.0               # s
+    # KLT (ms_ros/tracking/klt.py)
+    max_features: 300
+    min_features: 240                     # re-detect corners below this many tracks
+    quality_level: 0.01
+    min_distance: 8.0                     # px
+    block_size: 7
+    win_size: 21                          # px, odd
+    max_level: 3
+    fb_threshold: 1.0                     # px forward-backward error
+    sigma_floor: 0.1                      # px

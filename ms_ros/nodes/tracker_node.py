@@ -1,0 +1,189 @@
+"""tracker_node: camera images in, one /features PointCloud2 per frame out (KLT, see tracking/klt.py)."""
+import time
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
+
+from msg_conversions.clouds import features_to_cloud
+from msg_conversions.errors import ConversionError
+from msg_conversions.image import (
+    compressed_to_numpy, image_to_numpy, numpy_to_image, to_gray8)
+from msg_conversions.markers import object_colour_bgr8
+from msg_conversions.stamps import stamp_to_ns
+from ms_ros.nodes.common import (
+    QOS_CHOICES, DiagnosticsPublisher, Param, ProblemLog, RateLatency, add_validation,
+    declare_parameters, qos_overrides, qos_profile)
+from ms_ros.tracking.klt import KLTTracker
+
+
+def _odd(value):
+    return None if value % 2 else 'must be odd'
+
+
+PARAMS = (
+    Param('image_topic', '/camera/image_raw', 'image input (raw Image, or CompressedImage)',
+          read_only=True),
+    Param('compressed', False, 'subscribe sensor_msgs/CompressedImage (also when image_topic '
+          'ends in /compressed)', read_only=True),
+    Param('camera_info_topic', '/camera/camera_info', 'optional CameraInfo ("" = none)',
+          read_only=True),
+    Param('features_topic', '/features', 'output PointCloud2 (id, u, v, sigma)', read_only=True),
+    Param('image_qos', 'sensor_data', 'QoS of the image subscription', choices=QOS_CHOICES,
+          read_only=True),
+    Param('image_queue_depth', 1, 'image subscription depth; 1 keeps only the newest frame',
+          range=(1, 1000), read_only=True),
+    Param('publish_debug_image', False, 'publish the frame with its tracks drawn', read_only=True),
+    Param('debug_image_topic', '/tracker/image', 'debug image output (bgr8)', read_only=True),
+    Param('diagnostics_period', 1.0, 'seconds between /diagnostics messages', range=(0.05, 3600.0),
+          read_only=True),
+    # KLT (ms_ros/tracking/klt.py); these may change at runtime.
+    Param('max_features', 300, 'features kept per frame', range=(1, 100000)),
+    Param('min_features', 240, 're-detect corners when fewer tracks survive', range=(0, 100000)),
+    Param('quality_level', 0.01, 'Shi-Tomasi corner quality relative to the best', range=(1e-6, 1.0)),
+    Param('min_distance', 8.0, 'pixels between features', range=(0.0, 1000.0)),
+    Param('block_size', 7, 'corner detector window (pixels)', range=(3, 31), check=_odd),
+    Param('win_size', 21, 'Lucas-Kanade window (pixels)', range=(5, 101), check=_odd),
+    Param('max_level', 3, 'pyramid levels above the image', range=(0, 8)),
+    Param('fb_threshold', 1.0, 'forward-backward error above which a track is dropped (pixels)',
+          range=(0.01, 100.0)),
+    Param('sigma_floor', 0.1, 'smallest per-feature noise estimate (pixels)', range=(0.0, 100.0)),
+)
+_KLT_PARAMS = ('max_features', 'min_features', 'quality_level', 'min_distance', 'block_size',
+               'win_size', 'max_level', 'fb_threshold', 'sigma_floor')
+
+
+def _check_combination(values):
+    """Reason why a complete parameter set is inconsistent, or None."""
+    if values['min_features'] > values['max_features']:
+        return (f"min_features ({values['min_features']}) exceeds max_features "
+                f"({values['max_features']})")
+    return None
+
+
+class TrackerNode(Node):
+    """Adapts camera messages to KLTTracker and publishes its features with the image's header."""
+
+    def __init__(self, node_name='tracker_node', **kwargs):
+        super().__init__(node_name, **kwargs)
+        p = declare_parameters(self, PARAMS)
+        problem = _check_combination(p)
+        if problem:
+            raise ValueError(f'bad parameter: {problem}')
+        self.tracker = KLTTracker(**{k: p[k] for k in _KLT_PARAMS})
+        add_validation(self, PARAMS, self._reconfigure)
+        self.problems = ProblemLog(self.get_logger())
+        self.meter = RateLatency()
+        self.frames = 0
+        self._last_stamp_ns = None
+
+        topic = p['image_topic']
+        self.compressed = bool(p['compressed']) or topic.rstrip('/').endswith('/compressed')
+        self.image_sub = self.create_subscription(
+            CompressedImage if self.compressed else Image, topic,
+            self._on_compressed if self.compressed else self._on_image,
+            qos_profile(p['image_qos'], p['image_queue_depth']),
+            qos_overriding_options=qos_overrides())
+        self.camera_info = None
+        if p['camera_info_topic']:
+            # Best effort matches every publisher; only the latest intrinsics matter.
+            self.create_subscription(CameraInfo, p['camera_info_topic'], self._on_camera_info,
+                                     QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.features_pub = self.create_publisher(PointCloud2, p['features_topic'], 10,
+                                                  qos_overriding_options=qos_overrides())
+        self.debug_pub = (self.create_publisher(Image, p['debug_image_topic'], 2)
+                          if p['publish_debug_image'] else None)
+        self.diagnostics = DiagnosticsPublisher(self, '/diagnostics', f'ms_ros: {self.get_name()}',
+                                                self.diagnostic_values, p['diagnostics_period'])
+
+    @property
+    def dropped(self):
+        """{problem kind: images dropped}"""
+        return {k: v for k, v in self.problems.counts.items() if v}
+
+    def _reconfigure(self, values):
+        problem = _check_combination(values)
+        if problem:
+            return problem
+        for name in _KLT_PARAMS:
+            setattr(self.tracker, name, type(getattr(self.tracker, name))(values[name]))
+        return None
+
+    # -- input ------------------------------------------------------------------------------
+    def _drop(self, kind, detail):
+        self.problems.report(kind, f'image dropped: {detail}')
+
+    def _on_camera_info(self, msg):
+        self.camera_info = msg
+
+    def _on_image(self, msg):
+        t0 = time.perf_counter()
+        try:
+            arr = image_to_numpy(msg)
+            gray = to_gray8(arr, msg.encoding)
+        except ConversionError as err:
+            kind = 'bad_encoding' if 'encoding' in str(err) else 'bad_size'
+            self._drop(kind, err)
+            return
+        self._process(msg.header, gray, t0)
+
+    def _on_compressed(self, msg):
+        t0 = time.perf_counter()
+        try:
+            arr, encoding = compressed_to_numpy(msg)
+            gray = to_gray8(arr, encoding)
+        except ConversionError as err:
+            self._drop('undecodable', err)
+            return
+        self._process(msg.header, gray, t0)
+
+    def _process(self, header, gray, t0):
+        stamp = stamp_to_ns(header.stamp)
+        if self._last_stamp_ns is not None and stamp < self._last_stamp_ns:
+            # Time jumped back (bag loop, replay restart): old tracks mean nothing now.
+            self.tracker.reset()
+        self._last_stamp_ns = stamp
+        feats = self.tracker.step(gray)
+        self.features_pub.publish(features_to_cloud(feats, header))
+        if self.debug_pub is not None:
+            self.debug_pub.publish(self._debug_image(gray, feats, header))
+        self.frames += 1
+        self.meter.add(time.perf_counter() - t0)
+
+    def _debug_image(self, gray, feats, header):
+        import cv2
+        img = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
+        for f in feats:
+            colour = tuple(int(c) for c in object_colour_bgr8(int(f['id']) % 64))
+            cv2.circle(img, (int(round(f['u'])), int(round(f['v']))), 2, colour, -1)
+        return numpy_to_image(img, 'bgr8', header)
+
+    def diagnostic_values(self):
+        values = self.meter.take()
+        n_dropped = sum(self.problems.counts.values())
+        values.update({'frames': self.frames, 'features': self.tracker.n_features,
+                       'dropped_input': n_dropped})
+        values.update({f'dropped_{k}': v for k, v in sorted(self.problems.counts.items())})
+        if n_dropped:
+            return 1, f'{n_dropped} images dropped (see dropped_*)', values
+        return 0, 'tracking', values
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = TrackerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
