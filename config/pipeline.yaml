@@ -1,0 +1,35 @@
+# Parameters of the whole pipeline (tracker_node -> segmentation_node), one section per node.
+# segmentation_node: as config/segmentation_node.yaml.
+segmentation_node:
+  ros__parameters:
+    features_topic: /features
+    labels_topic: /segmentation/labels
+    poses_topic: /segmentation/poses
+    objects_topic: /segmentation/objects
+    diagnostics_topic: /diagnostics
+    publish_image: false
+    image_topic: /camera/image_raw
+    debug_image_topic: /segmentation/image
+    features_qos: reliable
+    features_queue_depth: 10
+    image_qos: sensor_data
+    queue_size: 30
+    blas_threads: 1
+    diagnostics_period: 1.0
+    method: sim
+    segmenter_params: '{}'
+    window_frames: 30
+    run_every: 1
+    min_frames: 10
+    min_track_frames: 8
+    coverage: 0.8
+    n_objects: 0
+    min_assign_frames: 3
+    assign_threshold: 4.0
+    spatial_neighbours: 5
+    min_overlap: 3
+    id_memory: 30
+    compute_poses: true
+    background_fit: process
+tracker_node:
+  ros__parameters: {}

@@ -1,0 +1,35 @@
+# segmentation_node parameters (defaults). Ranges and meanings: ms_ros/nodes/segmentation_node.py
+# (PARAMS). Topics, QoS, queue and thread parameters are read once at start; the segmentation
+# parameters may be changed at runtime (the window and object ids then restart).
+segmentation_node:
+  ros__parameters:
+    features_topic: /features
+    labels_topic: /segmentation/labels
+    poses_topic: /segmentation/poses
+    objects_topic: /segmentation/objects
+    diagnostics_topic: /diagnostics
+    publish_image: false                  # true: subscribe image_topic, publish debug_image_topic
+    image_topic: /camera/image_raw
+    debug_image_topic: /segmentation/image
+    features_qos: reliable                # reliable | best_effort | sensor_data
+    features_queue_depth: 10
+    image_qos: sensor_data
+    queue_size: 30                        # frames waiting for the segmenter; oldest dropped beyond
+    blas_threads: 1
+    diagnostics_period: 1.0               # s
+    # Online segmentation (ms_ros/core/online.py)
+    method: sim                           # any name of ms_ros.core.registry
+    segmenter_params: "{}"                # JSON object of constructor parameters of the method
+    window_frames: 30                     # F
+    run_every: 1                          # batch segmentation every k frames
+    min_frames: 10                        # labels start once the window holds this many frames
+    min_track_frames: 8
+    coverage: 0.8
+    n_objects: 0                          # 0 = estimate
+    min_assign_frames: 3
+    assign_threshold: 4.0
+    spatial_neighbours: 5
+    min_overlap: 3
+    id_memory: 30
+    compute_poses: true
+    background_fit: process               # process | thread | off: where the batch fit runs

@@ -1,0 +1,452 @@
+"""Online segmentation: a sliding window, a batch segmenter every k frames, labels and poses every frame.
+
+The batch segmenter (any registry name) runs on the trajectories that lived
+through enough of the window; between runs, and for features the last run did
+not see, labels come from the current model: each object's affine motion
+subspace (rank <= 4 with its translation, Costeira & Kanade 1998 section 2)
+fitted on its members in the current window, and the nearest subspace over the
+rows where the feature was observed. Object ids stay stable through
+ObjectAssociator; poses come from recover_shape_and_motion on each object's
+window trajectories (section 2.2), taken at the newest frame. With background=
+'thread' or 'process' the batch fit runs beside the frames (the first one in line),
+so the per-frame cost is the labelling alone.
+"""
+import time
+import collections
+import os
+import pickle
+import subprocess
+import sys
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ms_ros.core.association import ObjectAssociator
+from ms_ros.core.registry import make_segmenter
+from ms_ros.core.window import SlidingWindow
+
+# Below this many members an object's subspace (mean + 3 directions) is not determined.
+_MIN_MEMBERS = 5
+
+
+@dataclass
+class FrameLabels:
+    """Result of one frame: current features, their stable object ids and the poses of those objects."""
+
+    stamp: int
+    ids: np.ndarray           # (M,) feature ids of the newest frame
+    u: np.ndarray             # (M,)
+    v: np.ndarray             # (M,)
+    labels: np.ndarray        # (M,) stable object id, -1 = not assigned
+    object_ids: np.ndarray    # (K,) ascending ids that appear in labels
+    rotations: np.ndarray     # (K, 3, 3) at the newest frame
+    translations: np.ndarray  # (K, 3)
+    stats: dict = field(default_factory=dict)
+
+
+def _nan_sigma(sigma):
+    """Per-feature std for the segmenter: None when nothing was reported, gaps filled with the median."""
+    known = np.isfinite(sigma)
+    if not known.any():
+        return None
+    return np.where(known, sigma, np.median(sigma[known]))
+
+
+def _pose_at_newest(X_obj):
+    """(R (3,3), t (3,)) of an object at the last frame of X_obj (F, P, 2)."""
+    from ms_ros.core.shape_motion import recover_shape_and_motion
+    motion = recover_shape_and_motion(X_obj)
+    return np.asarray(motion.rotations[-1], float), np.asarray(motion.translations[-1], float)
+
+
+BACKGROUND_MODES = (False, True, None, 'off', 'thread', 'process')
+
+
+def _fit(factory, params, Xs, sigma):
+    """(labels, rank, seconds) of one batch segmentation, or the exception it raised."""
+    t0 = time.perf_counter()
+    try:
+        seg = factory(**params)
+        seg.fit(Xs, sigma=sigma)
+        return np.asarray(seg.labels_, np.int64), getattr(seg, 'rank_', None), time.perf_counter() - t0
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError, RuntimeError) as exc:
+        return exc
+
+
+def _fit_by_name(method, params, Xs, sigma):
+    return _fit(lambda **p: make_segmenter(method, **p), params, Xs, sigma)
+
+
+def _import_method(method):
+    from ms_ros.core.registry import segmenter_class
+    segmenter_class(method)
+
+
+class FitProcess:
+    """A child Python process running picklable jobs sent over a pipe; submit() returns a Future.
+
+    Not multiprocessing: its spawn re-imports the parent's main script, and fork is unsafe
+    beside DDS threads. The child exits when its stdin closes, so also when the parent dies.
+    """
+
+    def __init__(self):
+        # One BLAS thread in the child: the other cores serve the frames.
+        env = dict(os.environ, OPENBLAS_NUM_THREADS='1', OMP_NUM_THREADS='1', MKL_NUM_THREADS='1')
+        self._proc = subprocess.Popen(
+            [sys.executable, '-c', 'from ms_ros.core.online import serve_fits; serve_fits()'],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
+        self._lock = threading.Lock()
+        self._futures = collections.deque()
+        self._reader = threading.Thread(target=self._read, name='ms_ros_fit_reader', daemon=True)
+        self._reader.start()
+
+    def submit(self, fn, *args):
+        future = Future()
+        with self._lock:
+            try:
+                pickle.dump((fn, args), self._proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+                self._proc.stdin.flush()
+            except (OSError, ValueError) as exc:
+                future.set_exception(RuntimeError(f'fit process gone: {exc}'))
+                return future
+            self._futures.append(future)
+        return future
+
+    def _read(self):
+        while True:
+            try:
+                result = pickle.load(self._proc.stdout)
+            except (EOFError, OSError, pickle.UnpicklingError):
+                break
+            with self._lock:
+                future = self._futures.popleft() if self._futures else None
+            if future is not None:
+                future.set_result(result)
+        with self._lock:
+            while self._futures:
+                self._futures.popleft().set_exception(RuntimeError('fit process exited'))
+
+    def shutdown(self, wait=True, cancel_futures=True):
+        try:
+            self._proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            self._proc.wait(timeout=5.0 if wait else 0.5)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+        self._reader.join(timeout=1.0)
+
+
+def serve_fits():
+    """Child side of FitProcess: unpickle (fn, args), run, pickle the result back, until EOF."""
+    import signal
+    # Ctrl-C reaches the whole process group: the parent decides, and closes our stdin.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
+    sys.stdout = sys.stderr          # a stray print must not corrupt the result pipe
+    while True:
+        try:
+            fn, args = pickle.load(stdin)
+        except (EOFError, OSError):
+            return
+        try:
+            result = fn(*args)
+        except Exception as exc:     # reported to the parent as a failed fit, never a dead child
+            result = RuntimeError(f'{type(exc).__name__}: {exc}')
+        pickle.dump(result, stdout, protocol=pickle.HIGHEST_PROTOCOL)
+        stdout.flush()
+
+
+class OnlineSegmenter:
+    """Per-frame labels and poses from a sliding window and a batch segmenter run every `run_every` frames.
+
+    process(ids, u, v, sigma, stamp) -> FrameLabels (None until min_frames frames are held).
+    """
+
+    def __init__(self, method='sim', F=30, run_every=1, min_frames=10, min_track_frames=8,
+                 coverage=0.8, segmenter_params=None, n_objects=None, min_assign_frames=3,
+                 assign_threshold=4.0, noise_floor=0.5, min_overlap=3, id_memory=30,
+                 spatial_neighbours=5, compute_poses=True, background=False, segmenter_factory=None):
+        if int(min_frames) < 2 or int(min_frames) > int(F):
+            raise ValueError(f'min_frames must lie in [2, F={F}], got {min_frames}')
+        if int(min_track_frames) < 2 or int(min_track_frames) > int(F):
+            raise ValueError(f'min_track_frames must lie in [2, F={F}], got {min_track_frames}')
+        if int(run_every) < 1:
+            raise ValueError(f'run_every must be >= 1, got {run_every}')
+        self.method = method
+        self.F = int(F)
+        self.run_every = int(run_every)
+        self.min_frames = int(min_frames)
+        self.min_track_frames = int(min_track_frames)
+        self.coverage = float(coverage)
+        self.segmenter_params = dict(segmenter_params or {})
+        self.n_objects = n_objects
+        self.min_assign_frames = int(min_assign_frames)
+        self.assign_threshold = float(assign_threshold)
+        self.noise_floor = float(noise_floor)
+        self.spatial_neighbours = int(spatial_neighbours)
+        self.compute_poses = bool(compute_poses)
+        # background: the batch fit runs in a worker thread ('thread' or True) or process
+        # ('process': no GIL shared with the per-frame work) while frames keep being labelled
+        # from the last model, so per-frame latency does not carry the fit's cost.
+        if background not in BACKGROUND_MODES:
+            raise ValueError(f'background must be one of {BACKGROUND_MODES}, got {background!r}')
+        self.background = {True: 'thread', None: 'off', False: 'off'}.get(background, background)
+        if self.background == 'process' and segmenter_factory is not None:
+            raise ValueError("an injected segmenter_factory cannot run in a process; use background='thread'")
+        self._pool = None
+        # Tests and tools may inject any estimator factory (params -> estimator with fit/labels_).
+        self._factory = segmenter_factory or (lambda **p: make_segmenter(self.method, **p))
+        self.window = SlidingWindow(self.F)
+        self.associator = ObjectAssociator(min_overlap=min_overlap, memory=id_memory)
+        self.segmenter_errors = 0
+        self.last_error = None
+        self._clear_model()
+
+    def _clear_model(self):
+        self._member_ids = np.zeros(0, np.int64)   # sorted feature ids of the last segmentation
+        self._member_obj = np.zeros(0, np.int64)   # their stable object ids
+        self._fit_frames = 0
+        self._since_run = None
+        self._pending = None                       # (future, meta) of a background fit in flight
+        self._generation = getattr(self, '_generation', -1) + 1
+        self._rank = None
+        self._segment_seconds = 0.0
+
+    @property
+    def dropped(self):
+        """Input dropped so far, per kind (the window's counters)."""
+        return dict(self.window.dropped)
+
+    def reset(self):
+        """Forget the window and the model (object ids handed out stay retired)."""
+        self.window.reset()
+        self.associator.reset()
+        self._clear_model()
+
+    # -- per frame ---------------------------------------------------------
+    def process(self, ids, u, v, sigma=None, stamp=0):
+        """Add one frame; FrameLabels once the window holds min_frames frames, else None."""
+        t0 = time.perf_counter()
+        resets = self.window.dropped['reset']
+        check = self.window.push(ids, u, v, sigma, stamp)
+        if self.window.dropped['reset'] != resets:
+            # Time went backwards (a looped bag): the old model describes another scene.
+            self.associator.reset()
+            self._clear_model()
+        if not check.accepted or self.window.fill < self.min_frames:
+            return None
+        X = self.window.X
+        win_ids = self.window.ids
+        run = self.window.run_lengths()
+        ran = self._collect()
+        if self._since_run is None or self._since_run + 1 >= self.run_every:
+            ran = self._segment(X, win_ids, run) or ran
+        else:
+            self._since_run += 1
+        cols = np.searchsorted(win_ids, check.ids)
+        labels, bases = self._label(X, run, cols, check.ids)
+        labels = self._label_by_neighbours(labels, run[cols], check)
+        object_ids = np.unique(labels[labels >= 0])
+        rotations, translations = self._poses(X, run, cols, labels, object_ids, bases, check)
+        stats = {
+            'rank': -1 if self._rank is None else int(self._rank),
+            'n_objects': int(object_ids.size),
+            'window_fill': self.window.fill,
+            'window_features': int(win_ids.size),
+            'segmented_features': int(self._member_ids.size),
+            'fit_frames': int(self._fit_frames),
+            'ran_segmenter': ran,
+            'segment_seconds': self._segment_seconds,
+            'frame_seconds': time.perf_counter() - t0,
+        }
+        return FrameLabels(check.stamp, check.ids, check.u, check.v, labels, object_ids,
+                           rotations, translations, stats)
+
+    def _segment(self, X, win_ids, run):
+        """Start (background) or run the batch segmenter on the tracks complete over the last T frames.
+
+        T is the longest span, at least min_track_frames, whose complete tracks cover
+        `coverage` of the features in view, so a newly entered object soon takes part.
+        Returns True when a new model was adopted now.
+        """
+        if self._pending is not None:
+            return False                      # one fit at a time; the frame is labelled from the model
+        n_cur = int(np.count_nonzero(run > 0))
+        spans = np.arange(self.window.fill, self.min_track_frames - 1, -1)
+        covered = run.size - np.searchsorted(np.sort(run), spans, side='left')
+        good = np.flatnonzero(covered >= self.coverage * n_cur)
+        T = int(spans[good[0]]) if good.size else self.min_track_frames
+        sel = run >= T
+        if np.count_nonzero(sel) < 2 * _MIN_MEMBERS:
+            return False
+        self._since_run = 0
+        job = (X[-T:, sel].copy(), _nan_sigma(self.window.sigma[sel]))
+        meta = (win_ids[sel], T, self._generation)
+        if self.background != 'off' and self._member_ids.size:
+            # (The first fit runs in line: until it there is no model to label frames with.)
+            self._pending = (self._executor().submit(*self._job(*job)), meta)
+            return False
+        return self._adopt(_fit(self._factory, self._params(), *job), meta)
+
+    def _params(self):
+        params = dict(self.segmenter_params)
+        params.setdefault('n_objects', self.n_objects)
+        return params
+
+    def _job(self, Xs, sigma):
+        """Callable and arguments of one fit for the executor (picklable in process mode)."""
+        if self.background == 'process':
+            return _fit_by_name, self.method, self._params(), Xs, sigma
+        return _fit, self._factory, self._params(), Xs, sigma
+
+    def _executor(self):
+        if self._pool is None:
+            if self.background == 'process':
+                self._pool = FitProcess()
+            else:
+                self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='ms_ros_segmenter')
+        return self._pool
+
+    def warm_up(self):
+        """Start the background process now (its imports take a second) without waiting for it."""
+        if self.background == 'process':
+            self._executor().submit(_import_method, self.method)
+
+    def _adopt(self, outcome, meta):
+        """Make a finished fit the current model (stable ids through the associator); True if adopted."""
+        ids_sel, T, generation = meta
+        if generation != self._generation:
+            return False                      # fitted on a window that has been reset since
+        if isinstance(outcome, Exception):
+            # A degenerate window must not stop the stream: keep the previous model.
+            self.segmenter_errors += 1
+            self.last_error = f'{type(outcome).__name__}: {outcome}'
+            return False
+        labels, self._rank, self._segment_seconds = outcome
+        self._member_ids = ids_sel
+        self._member_obj = self.associator.update(ids_sel, labels)
+        self._fit_frames = T
+        return True
+
+    def _collect(self, wait=False):
+        """Adopt the background fit if it has finished (or once it finishes, with wait)."""
+        if self._pending is None:
+            return False
+        future, meta = self._pending
+        if not (wait or future.done()):
+            return False
+        self._pending = None
+        try:
+            outcome = future.result()
+        except Exception as exc:       # the fit process died (BrokenProcessPool) or was cancelled
+            outcome = RuntimeError(f'background fit failed: {type(exc).__name__}: {exc}')
+            if self._pool is not None:
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = None
+        return self._adopt(outcome, meta)
+
+    def flush(self):
+        """Wait for a background fit in flight and adopt it; True if a model was adopted."""
+        return self._collect(wait=True)
+
+    def close(self):
+        """Stop the background thread or process (a fit in flight is cancelled or awaited)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+        self._pending = None
+
+    def _member_labels(self, feature_ids):
+        """Object id each feature got in the last segmentation, -1 if it was not part of it."""
+        if self._member_ids.size == 0:
+            return np.full(feature_ids.shape, -1, np.int64)
+        pos = np.minimum(np.searchsorted(self._member_ids, feature_ids), self._member_ids.size - 1)
+        return np.where(self._member_ids[pos] == feature_ids, self._member_obj[pos], -1)
+
+    def _label(self, X, run, cols, cur_ids):
+        """Labels of the newest frame's features and each object's subspace {id: (mean, basis, noise, cols)}."""
+        labels = self._member_labels(cur_ids)
+        cur_run = run[cols]
+        L = min(max(self._fit_frames, self.min_track_frames), self.window.fill)
+        W = np.concatenate([X[-L:, :, 0], X[-L:, :, 1]], axis=0)   # 2L x N, eq. 1
+        bases = {}
+        for obj in np.unique(labels[labels >= 0]):
+            members = cols[(labels == obj) & (cur_run >= L)]
+            if members.size < _MIN_MEMBERS:
+                continue
+            Wk = W[:, members]
+            mean = Wk.mean(axis=1)
+            U, s, _ = np.linalg.svd(Wk - mean[:, None], full_matrices=False)
+            d = min(3, s.size)
+            # Residual of the members themselves: the noise scale this object's fit leaves.
+            resid = np.sqrt(np.sum(s[d:] ** 2) / max((Wk.shape[0] - d) * (Wk.shape[1] - d - 1), 1))
+            bases[int(obj)] = (mean, U[:, :d], max(resid, self.noise_floor), members)
+        todo = np.flatnonzero((labels < 0) & (cur_run >= self.min_assign_frames))
+        if todo.size == 0 or not bases:
+            return labels, bases
+        objs = np.array(sorted(bases))
+        lengths = np.minimum(cur_run[todo], L)
+        best = np.full(todo.size, np.inf)
+        best_obj = np.full(todo.size, -1, np.int64)
+        for length in np.unique(lengths):
+            group = np.flatnonzero(lengths == length)
+            # Rows of the last `length` frames inside the 2L rows (u block, then v block).
+            rows = np.concatenate([np.arange(L - length, L), np.arange(2 * L - length, 2 * L)])
+            w = W[rows][:, cols[todo[group]]]
+            for obj in objs:
+                mean, U, noise, _ = bases[obj]
+                r = w - mean[rows, None]
+                Uo = U[rows]
+                coef, *_ = np.linalg.lstsq(Uo, r, rcond=None)
+                rms = np.sqrt(np.mean((r - Uo @ coef) ** 2, axis=0)) / noise
+                better = rms < best[group]
+                best[group[better]] = rms[better]
+                best_obj[group[better]] = obj
+        accept = best <= self.assign_threshold
+        labels = labels.copy()
+        labels[todo[accept]] = best_obj[accept]
+        return labels, bases
+
+    def _label_by_neighbours(self, labels, cur_run, check):
+        """Features too young for a subspace test take the label most of their k image neighbours share."""
+        k = self.spatial_neighbours
+        young = np.flatnonzero((labels < 0) & (cur_run < self.min_assign_frames))
+        known = np.flatnonzero(labels >= 0)
+        if k < 1 or young.size == 0 or known.size < k:
+            return labels
+        uv = np.column_stack([check.u, check.v])
+        _, nn = cKDTree(uv[known]).query(uv[young], k=k)
+        votes = labels[known][nn.reshape(young.size, k)]
+        # Majority label per row: count each row's votes for each of its own entries.
+        agree = (votes[:, :, None] == votes[:, None, :]).sum(axis=2)
+        best = np.argmax(agree, axis=1)
+        rows = np.arange(young.size)
+        accept = agree[rows, best] >= np.ceil(0.8 * k)
+        labels = labels.copy()
+        labels[young[accept]] = votes[rows, best][accept]
+        return labels
+
+    def _poses(self, X, run, cols, labels, object_ids, bases, check):
+        """Rotation and translation at the newest frame of every object in labels, ascending id."""
+        K = object_ids.size
+        rotations = np.tile(np.eye(3), (K, 1, 1))
+        translations = np.zeros((K, 3))
+        L = min(max(self._fit_frames, self.min_track_frames), self.window.fill)
+        for k, obj in enumerate(object_ids):
+            in_obj = labels == obj
+            # Fallback for an object too thin to factorise: its image centroid, no rotation.
+            translations[k, :2] = [check.u[in_obj].mean(), check.v[in_obj].mean()]
+            if not self.compute_poses or int(obj) not in bases:
+                continue
+            members = bases[int(obj)][3]
+            try:
+                rotations[k], translations[k] = _pose_at_newest(X[-L:, members])
+            except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+                pass
+        return rotations, translations

@@ -1,0 +1,201 @@
+"""Sliding window of the last F frames of feature tracks (the W of Costeira & Kanade 1998, eq. 1, over time).
+
+Frames arrive one at a time as (ids, u, v, sigma, stamp); features come and go.
+Columns are feature ids, rows a ring buffer of fixed capacity F; every update is
+vectorised (ids mapped to columns with searchsorted, dead columns compacted
+with one boolean index), so the cost per frame does not depend on Python loops
+over features.
+"""
+from dataclasses import dataclass, field
+
+import numpy as np
+
+DROP_KINDS = ('duplicate_stamp', 'nonfinite', 'duplicate_id', 'empty', 'reset')
+
+
+@dataclass
+class FrameCheck:
+    """What push() kept of one frame and what it dropped, per kind of problem."""
+
+    accepted: bool
+    ids: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    sigma: np.ndarray
+    stamp: int
+    dropped: dict = field(default_factory=dict)
+
+
+def clean_frame(ids, u, v, sigma=None):
+    """Drop non-finite coordinates and every copy of a repeated id; returns (ids, u, v, sigma, counts)."""
+    ids = np.asarray(ids).astype(np.int64, copy=False).ravel()
+    u = np.asarray(u, dtype=float).ravel()
+    v = np.asarray(v, dtype=float).ravel()
+    if sigma is None:
+        sigma = np.full(ids.shape, np.nan)
+    sigma = np.asarray(sigma, dtype=float).ravel()
+    if not (ids.shape == u.shape == v.shape == sigma.shape):
+        raise ValueError(f'ids, u, v, sigma differ in length: {ids.size}, {u.size}, {v.size}, {sigma.size}')
+    finite = np.isfinite(u) & np.isfinite(v)
+    counts = {'nonfinite': int(np.count_nonzero(~finite))}
+    # A repeated id cannot be told apart from its twin: drop all of its copies.
+    _, inverse, mult = np.unique(ids, return_inverse=True, return_counts=True)
+    unique = mult[inverse] == 1
+    counts['duplicate_id'] = int(np.count_nonzero(~unique & finite))
+    keep = finite & unique
+    # Invalid or missing sigma falls back to NaN (= unknown), it does not drop the point.
+    s = sigma[keep]
+    s = np.where(np.isfinite(s) & (s > 0), s, np.nan)
+    return ids[keep], u[keep], v[keep], s, counts
+
+
+class SlidingWindow:
+    """The last F frames of feature tracks: X (n, N, 2) with NaN where unobserved, ids (N,), sigma (N,)."""
+
+    def __init__(self, F=30, initial_capacity=256):
+        if int(F) < 1:
+            raise ValueError(f'window F must be >= 1, got {F}')
+        self.F = int(F)
+        self._initial_capacity = int(max(1, initial_capacity))
+        self.dropped = {k: 0 for k in DROP_KINDS}
+        self.reset()
+
+    def reset(self):
+        """Forget every frame (drop counters are kept)."""
+        self._data = np.full((self.F, self._initial_capacity, 2), np.nan)
+        self._col_ids = np.zeros(0, dtype=np.int64)      # id of each used column
+        self._order = np.zeros(0, dtype=np.intp)         # argsort of _col_ids
+        self._sigma = np.full(self._initial_capacity, np.nan)
+        self._stamps = np.zeros(self.F, dtype=np.int64)
+        self._head = -1      # ring slot of the newest frame
+        self._fill = 0
+        self._newest = None
+
+    # -- state ---------------------------------------------------------
+    @property
+    def fill(self):
+        """Number of frames held (<= F)."""
+        return self._fill
+
+    @property
+    def n_features(self):
+        return self._col_ids.size
+
+    @property
+    def last_stamp(self):
+        return int(self._stamps[self._head]) if self._fill else None
+
+    @property
+    def newest(self):
+        """The newest accepted frame as FrameCheck (cleaned ids, u, v, sigma, stamp), or None."""
+        return self._newest
+
+    # -- update ----------------------------------------------------------
+    def push(self, ids, u, v, sigma=None, stamp=0):
+        """Add one frame; returns a FrameCheck saying whether it was kept and what was dropped.
+
+        A stamp older than the newest frame (a looped bag) resets the window first;
+        the same stamp again is dropped as a duplicate.
+        """
+        stamp = int(stamp)
+        if self._fill and stamp == self.last_stamp:
+            self.dropped['duplicate_stamp'] += 1
+            return FrameCheck(False, np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0), stamp,
+                              {'duplicate_stamp': 1})
+        ids, u, v, sigma, counts = clean_frame(ids, u, v, sigma)
+        for kind, n in counts.items():
+            self.dropped[kind] += n
+        if ids.size == 0:
+            self.dropped['empty'] += 1
+            counts['empty'] = 1
+            return FrameCheck(False, ids, u, v, sigma, stamp, counts)
+        if self._fill and stamp < self.last_stamp:
+            self.dropped['reset'] += 1
+            counts['reset'] = 1
+            self.reset()
+        self._head = (self._head + 1) % self.F
+        self._fill = min(self._fill + 1, self.F)
+        self._stamps[self._head] = stamp
+        self._data[self._head] = np.nan
+        cols = self._columns_for(ids)
+        self._data[self._head, cols, 0] = u
+        self._data[self._head, cols, 1] = v
+        known = np.isfinite(sigma)
+        self._sigma[cols[known]] = sigma[known]
+        self._compact()
+        self._newest = FrameCheck(True, ids, u, v, sigma, stamp, counts)
+        return self._newest
+
+    def _columns_for(self, ids):
+        """Column of each id, adding columns (and capacity) for ids not seen yet."""
+        pos = np.searchsorted(self._col_ids, ids, sorter=self._order)
+        pos_c = np.minimum(pos, max(self._col_ids.size - 1, 0))
+        found = np.zeros(ids.shape, bool)
+        if self._col_ids.size:
+            found = self._col_ids[self._order[pos_c]] == ids
+        new_ids = ids[~found]
+        n_old = self._col_ids.size
+        cols = np.empty(ids.size, dtype=np.intp)
+        cols[found] = self._order[pos_c[found]]
+        cols[~found] = np.arange(n_old, n_old + new_ids.size)
+        if new_ids.size:
+            need = n_old + new_ids.size
+            if need > self._data.shape[1]:
+                cap = max(need, 2 * self._data.shape[1])
+                grown = np.full((self.F, cap, 2), np.nan)
+                grown[:, :n_old] = self._data[:, :n_old]
+                self._data = grown
+                sig = np.full(cap, np.nan)
+                sig[:n_old] = self._sigma[:n_old]
+                self._sigma = sig
+            self._sigma[n_old:need] = np.nan
+            self._col_ids = np.concatenate([self._col_ids, new_ids])
+            self._order = np.argsort(self._col_ids, kind='stable')
+        return cols
+
+    def _compact(self):
+        """Drop columns no longer observed in any held frame, so N tracks what is in view."""
+        n = self._col_ids.size
+        alive = np.isfinite(self._data[:, :n, 0]).any(axis=0)
+        if alive.all():
+            return
+        keep = np.flatnonzero(alive)
+        m = keep.size
+        self._data[:, :m] = self._data[:, keep]
+        self._data[:, m:n] = np.nan
+        self._sigma[:m] = self._sigma[keep]
+        self._col_ids = self._col_ids[keep]
+        self._order = np.argsort(self._col_ids, kind='stable')
+
+    # -- views -----------------------------------------------------------
+    def _chronological(self):
+        """Ring slots oldest -> newest."""
+        return (self._head - self._fill + 1 + np.arange(self._fill)) % self.F
+
+    @property
+    def X(self):
+        """(fill, N, 2) trajectories, oldest frame first, NaN where unobserved; columns in ascending id."""
+        n = self._col_ids.size
+        return self._data[self._chronological()][:, self._order[:n]]
+
+    @property
+    def ids(self):
+        """(N,) feature ids of the columns of X, ascending."""
+        return self._col_ids[self._order]
+
+    @property
+    def sigma(self):
+        """(N,) latest pixel std reported for each feature (NaN = never reported)."""
+        return self._sigma[:self._col_ids.size][self._order]
+
+    @property
+    def stamps(self):
+        """(fill,) stamps of the held frames, oldest first."""
+        return self._stamps[self._chronological()].copy()
+
+    def run_lengths(self):
+        """(N,) frames each feature has been seen without a gap up to the newest frame (0 = not in it)."""
+        obs = np.isfinite(self.X[::-1, :, 0])          # newest first
+        # argmin finds the first gap; a track seen in every frame has none.
+        first_gap = np.argmin(obs, axis=0)
+        return np.where(obs.all(axis=0), obs.shape[0], first_gap)

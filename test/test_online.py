@@ -1,0 +1,268 @@
+"""OnlineSegmenter on synthetic rigid bodies: labels every frame, stable ids, poses; the scene generator lives here."""
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import threadpoolctl
+from scipy.spatial.transform import Rotation
+
+from ms_ros.core.metrics import misclassification
+from ms_ros.core.online import OnlineSegmenter
+
+# Multithreaded BLAS on small matrices is ten times slower on a busy machine.
+threadpoolctl.threadpool_limits(1)
+
+
+@dataclass
+class Scene:
+    """Per frame: feature ids, u, v (pixels), the true object of each feature, and the stamp (ns)."""
+
+    ids: list
+    u: list
+    v: list
+    truth: list
+    stamps: list
+
+
+def make_scene(n_frames=300, seed=0, points=(150, 100, 80), enter=(0, 0, 100), leave=(None, None, 230),
+               churn=0.01, noise=0.5, scale=200.0):
+    """Rigid bodies seen by a scaled-orthographic camera, features dying and being replaced.
+
+    Object k exists from frame enter[k] to leave[k]; each frame a fraction `churn` of its
+    features dies and as many new ones (new ids) are born on the same body.
+    """
+    rng = np.random.default_rng(seed)
+    K = len(points)
+    centre = np.array([320.0, 240.0])
+    # Smooth motions at constant velocity span nearly the same subspace over a short window
+    # (to first order in time); wobbles of distinct periods make them independent, as real
+    # hand-held and moving objects are.
+    axes = rng.normal(size=(K, 2, 3))
+    axes /= np.linalg.norm(axes, axis=2, keepdims=True)
+    omegas = rng.uniform(0.01, 0.02, K) * rng.choice([-1, 1], K)
+    wobble = rng.uniform(0.2, 0.4, K)
+    periods = rng.permutation(np.linspace(24.0, 48.0, K))
+    phases = rng.uniform(0, 2 * np.pi, K)
+    start = rng.uniform(-0.6, 0.6, (K, 3)) * [1, 1, 0]
+    vel = rng.normal(scale=0.004, size=(K, 3)) * [1, 1, 0]
+    sway = rng.normal(scale=0.1, size=(K, 3)) * [1, 1, 0]
+    bodies, owner, born = [], [], []
+    next_id = 0
+    frames_ids, frames_u, frames_v, frames_truth, stamps = [], [], [], [], []
+    alive = {k: np.zeros(0, np.int64) for k in range(K)}
+    local = {}     # feature id -> 3-D point in its body's frame
+    for f in range(n_frames):
+        for k in range(K):
+            present = f >= enter[k] and (leave[k] is None or f < leave[k])
+            if not present:
+                alive[k] = np.zeros(0, np.int64)
+                continue
+            ids = alive[k]
+            if ids.size:
+                ids = ids[rng.random(ids.size) >= churn]
+            n_new = points[k] - ids.size
+            new = np.arange(next_id, next_id + n_new)
+            next_id += n_new
+            for i, p in zip(new, rng.uniform(-0.5, 0.5, (n_new, 3))):
+                local[int(i)] = p
+            alive[k] = np.concatenate([ids, new])
+        f_ids, f_u, f_v, f_t = [], [], [], []
+        for k in range(K):
+            if alive[k].size == 0:
+                continue
+            wave = np.sin(2 * np.pi * f / periods[k] + phases[k])
+            R = Rotation.from_rotvec(axes[k, 0] * omegas[k] * f + axes[k, 1] * wobble[k] * wave).as_matrix()
+            t = start[k] + vel[k] * f + sway[k] * np.cos(2 * np.pi * f / periods[k] + phases[k])
+            P = np.array([local[int(i)] for i in alive[k]])
+            cam = P @ R.T + t
+            uv = centre + scale * cam[:, :2] + rng.normal(scale=noise, size=(alive[k].size, 2))
+            f_ids.append(alive[k])
+            f_u.append(uv[:, 0])
+            f_v.append(uv[:, 1])
+            f_t.append(np.full(alive[k].size, k))
+        order = rng.permutation(sum(a.size for a in f_ids))    # the tracker's order is arbitrary
+        frames_ids.append(np.concatenate(f_ids)[order])
+        frames_u.append(np.concatenate(f_u)[order])
+        frames_v.append(np.concatenate(f_v)[order])
+        frames_truth.append(np.concatenate(f_t)[order])
+        stamps.append(1_000_000_000 + f * 33_333_333)
+    return Scene(frames_ids, frames_u, frames_v, frames_truth, stamps)
+
+
+def id_switches(results):
+    """Changes of the stable id held by the majority of each true object's features, frame to frame."""
+    last = {}
+    switches = 0
+    for res, ids, truth in results:
+        for k in np.unique(truth):
+            labs = res[truth == k]
+            labs = labs[labs >= 0]
+            if labs.size == 0:
+                continue
+            major = int(np.bincount(labs).argmax())
+            if k in last and last[k] != major:
+                switches += 1
+            last[k] = major
+    return switches
+
+
+class Oracle:
+    """Stand-in segmenter: the true labels, renamed at random on every fit, a few flipped.
+
+    Finds each column's true object through its newest coordinate, so it tests the online
+    machinery (window, association, propagation) apart from any real segmenter.
+    """
+
+    def __init__(self, truth_by_u, rng, flip=0.0, n_objects=None):
+        self.truth_by_u = truth_by_u
+        self.rng = rng
+        self.flip = flip
+
+    def fit(self, X, sigma=None):
+        truth = np.array([self.truth_by_u[u] for u in X[-1, :, 0].astype(np.float32).tolist()])
+        perm = self.rng.permutation(truth.max() + 1)
+        labels = perm[truth]
+        flips = self.rng.random(labels.size) < self.flip
+        labels[flips] = self.rng.integers(0, truth.max() + 1, flips.sum())
+        self.labels_ = labels
+        self.n_objects_ = int(np.unique(labels).size)
+        return self
+
+
+def oracle_factory(scene, flip=0.0, seed=0):
+    # Keyed by float32 coordinates: what survives a trip through a PointCloud2.
+    truth_by_u = {u: int(t) for us, ts in zip(scene.u, scene.truth)
+                  for u, t in zip(us.astype(np.float32).tolist(), ts)}
+    rng = np.random.default_rng(seed)
+    return lambda **params: Oracle(truth_by_u, rng, flip, **params)
+
+
+def run(segmenter, scene):
+    """Feed the scene; (results per labelled frame, frames without a result)."""
+    results, missing = [], 0
+    for f in range(len(scene.ids)):
+        out = segmenter.process(scene.ids[f], scene.u[f], scene.v[f], None, scene.stamps[f])
+        if out is None:
+            missing += 1
+            continue
+        results.append((out, scene.truth[f]))
+    return results, missing
+
+
+def summary(results):
+    errors = np.array([misclassification(out.labels, truth) for out, truth in results])
+    switches = id_switches([(out.labels, out.ids, truth) for out, truth in results])
+    return errors, switches
+
+
+def test_oracle_stream_labels_every_frame_with_stable_ids():
+    scene = make_scene(n_frames=300, seed=1)
+    seg = OnlineSegmenter(segmenter_factory=oracle_factory(scene, flip=0.01), run_every=1,
+                          min_frames=10, compute_poses=False)
+    results, missing = run(seg, scene)
+    assert missing == 9                       # frames 0..8: fewer than min_frames in the window
+    errors, switches = summary(results)
+    assert errors.mean() < 0.03, errors.mean()
+    assert switches <= 3                      # <= 1 per 100 frames
+    for out, truth in results:
+        np.testing.assert_array_equal(np.unique(out.labels[out.labels >= 0]), out.object_ids)
+    # The object entering at frame 100 gets a new id, never one handed out before.
+    before = set(np.unique(results[100 - 10][0].labels))
+    after = results[150][0].labels[results[150][1] == 2]
+    assert np.bincount(after[after >= 0]).argmax() not in before
+
+
+def test_features_between_runs_get_nearest_subspace():
+    scene = make_scene(n_frames=120, seed=2, churn=0.03)
+    seg = OnlineSegmenter(segmenter_factory=oracle_factory(scene), run_every=10,
+                          min_frames=10, compute_poses=False)
+    results, _ = run(seg, scene)
+    errors, switches = summary(results)
+    # Only the first few frames of a new feature's life and its first run can be unassigned.
+    assert errors[20:].mean() < 0.05, errors[20:].mean()
+    assert switches <= 1
+    not_ran = [out for out, _ in results if not out.stats['ran_segmenter']]
+    assert len(not_ran) > 0.8 * len(results)
+
+
+def test_poses_one_per_object_at_newest_frame():
+    scene = make_scene(n_frames=40, seed=3, points=(60, 50), enter=(0, 0), leave=(None, None))
+    seg = OnlineSegmenter(segmenter_factory=oracle_factory(scene), min_frames=10)
+    results, _ = run(seg, scene)
+    out, truth = results[-1]
+    assert out.object_ids.size == 2
+    assert out.rotations.shape == (2, 3, 3) and out.translations.shape == (2, 3)
+    np.testing.assert_allclose(out.rotations @ out.rotations.transpose(0, 2, 1), np.tile(np.eye(3), (2, 1, 1)),
+                               atol=1e-6)
+    np.testing.assert_allclose(np.linalg.det(out.rotations), 1.0, atol=1e-6)
+    for k, obj in enumerate(out.object_ids):
+        # The pose is fitted on the tracks complete over the window, a subset of those in view.
+        centroid = [out.u[out.labels == obj].mean(), out.v[out.labels == obj].mean()]
+        np.testing.assert_allclose(out.translations[k, :2], centroid, atol=10.0)
+
+
+def test_looped_stream_resets_and_bad_frames_are_counted():
+    scene = make_scene(n_frames=30, seed=4, points=(40, 40), enter=(0, 0), leave=(None, None))
+    seg = OnlineSegmenter(segmenter_factory=oracle_factory(scene), min_frames=5, compute_poses=False)
+    run(seg, scene)
+    assert seg.window.fill == 30
+    assert seg.process(scene.ids[5], scene.u[5], scene.v[5], None, scene.stamps[5]) is None
+    assert seg.dropped['reset'] == 1 and seg.window.fill == 1
+    ids = scene.ids[6].copy()
+    ids[:3] = ids[3]
+    u = scene.u[6].copy()
+    u[10] = np.nan
+    seg.process(ids, u, scene.v[6], None, scene.stamps[6])
+    assert seg.dropped['duplicate_id'] == 4 and seg.dropped['nonfinite'] == 1
+    seg.process(ids, u, scene.v[6], None, scene.stamps[6])
+    assert seg.dropped['duplicate_stamp'] == 1
+
+
+def test_parameters_are_checked():
+    with pytest.raises(ValueError, match='min_frames'):
+        OnlineSegmenter(F=10, min_frames=20)
+    with pytest.raises(ValueError, match='run_every'):
+        OnlineSegmenter(run_every=0)
+
+
+def test_sim_segments_a_scene_with_objects_entering_and_leaving():
+    # Real `sim` segmenter, run every 10 frames; three bodies, one entering at 100 and leaving at 230.
+    scene = make_scene(n_frames=300, seed=1, points=(100, 70, 60))
+    seg = OnlineSegmenter(method='sim', run_every=10)
+    results, missing = run(seg, scene)
+    assert missing == 9
+    errors, switches = summary(results)
+    assert errors.mean() < 0.03, errors.mean()
+    assert np.median(errors) < 0.02
+    assert switches <= 3, switches            # <= 1 per 100 frames
+    # Outside the ~10 frames after the object enters, every frame is nearly right.
+    steady = np.r_[0:90, 115:291]
+    assert np.percentile(errors[steady], 95) < 0.05
+    entered = [out for out, truth in results[115 - 9:220 - 9]]
+    assert all(out.object_ids.size == 3 for out in entered)
+    out, _ = results[-1]
+    assert out.stats['rank'] > 0 and out.object_ids.size == 2 and out.rotations.shape == (2, 3, 3)
+
+
+@pytest.mark.parametrize('mode', ['thread', 'process'])
+def test_background_fit_labels_every_frame_from_the_last_model(mode):
+    scene = make_scene(n_frames=60, seed=8, points=(80, 60), enter=(0, 0), leave=(None, None))
+    seg = OnlineSegmenter(method='sim', background=mode)
+    seg.warm_up()
+    try:
+        results = []
+        for f in range(60):
+            out = seg.process(scene.ids[f], scene.u[f], scene.v[f], None, scene.stamps[f])
+            if out is not None:
+                results.append((out, scene.truth[f]))
+            if f % 10 == 0:
+                seg.flush()        # deterministic: a fit started here is adopted by the next frame
+        assert len(results) == 51
+        errors, switches = summary(results)
+        assert errors.mean() < 0.03 and switches == 0
+        adopted = sum(out.stats['ran_segmenter'] for out, _ in results)
+        assert 3 <= adopted < len(results)       # fits ran beside the frames, not on every one
+    finally:
+        seg.close()
+    with pytest.raises(ValueError, match='cannot run in a process'):
+        OnlineSegmenter(background='process', segmenter_factory=Oracle)
