@@ -34,7 +34,11 @@ bags: $(STAMP)
 lock: $(STAMP)
 	(echo "# The one place where versions are pinned (a full lock of the venv that make creates)."; \
 	 echo "# Regenerate: make lock"; \
-	 $(PY) -m pip freeze --all | grep -v '^-e' | grep -vi '^ms.ros' | grep -v '^pip==') > requirements.txt
+	 $(PY) -m pip freeze --all | grep -v '^-e' | grep -vi '^ms.ros' | grep -v '^pip==' \
+	   | grep -vE $(ROS_EMBEDDED)) > requirements.txt
+
+# Python packages that the ROS wheels carry inside them (not separate PyPI distributions).
+ROS_EMBEDDED := '_msgs==|_srvs==|_interfaces==|^rclpy==|^rcutils==|^rmw_dds_common==|^rosidl_'
 
 clean:
 	rm -rf $(VENV) build *.egg-info out
