@@ -131,6 +131,15 @@ def test_per_object_scores_break_down_errors_switches_and_rotation():
     # object 0's poses are exact, object 1's drift 10 degrees in 5 frames.
     assert r0['rotation_error_deg'] == pytest.approx(0.0, abs=1e-6)
     assert r1['rotation_error_deg'] == pytest.approx(10.0, abs=0.5)
+    # The same definition as ms-replay's pose score, object by object.
+    from ms_ros.core.replay_scoring import ReplayFrame, pose_error_summary
+    rec = _synthetic_recording()
+    frames = [ReplayFrame(s, rec.labels[s]['label'], rec.truth[s], rec.est_poses[s], rec.true_poses[s])
+              for s in sorted(rec.truth)]
+    replay_rows = pose_error_summary(frames, lag=5, min_lag=5)['per_object']
+    assert [r['rotation_error_deg'] for r in rows] == [r['median'] for r in replay_rows]
+    # The default lag is the node's window: 12 frames are too few for it (and for 10).
+    assert all(r['rotation_error_deg'] is None for r in demo.per_object_scores(rec))
 
 
 def test_window_trajectories_keep_tracks_seen_in_every_frame():

@@ -22,6 +22,7 @@ class Scene:
     v: list
     truth: list
     stamps: list
+    rotations: list = None    # per frame (K, 3, 3): true rotation of every body, camera frame
 
 
 def make_scene(n_frames=300, seed=0, points=(150, 100, 80), enter=(0, 0, 100), leave=(None, None, 230),
@@ -48,7 +49,7 @@ def make_scene(n_frames=300, seed=0, points=(150, 100, 80), enter=(0, 0, 100), l
     sway = rng.normal(scale=0.1, size=(K, 3)) * [1, 1, 0]
     bodies, owner, born = [], [], []
     next_id = 0
-    frames_ids, frames_u, frames_v, frames_truth, stamps = [], [], [], [], []
+    frames_ids, frames_u, frames_v, frames_truth, stamps, frames_R = [], [], [], [], [], []
     alive = {k: np.zeros(0, np.int64) for k in range(K)}
     local = {}     # feature id -> 3-D point in its body's frame
     for f in range(n_frames):
@@ -67,11 +68,14 @@ def make_scene(n_frames=300, seed=0, points=(150, 100, 80), enter=(0, 0, 100), l
                 local[int(i)] = p
             alive[k] = np.concatenate([ids, new])
         f_ids, f_u, f_v, f_t = [], [], [], []
+        waves = np.sin(2 * np.pi * f / periods + phases)
+        rot = Rotation.from_rotvec(axes[:, 0] * (omegas * f)[:, None]
+                                   + axes[:, 1] * (wobble * waves)[:, None]).as_matrix()
+        frames_R.append(rot)
         for k in range(K):
             if alive[k].size == 0:
                 continue
-            wave = np.sin(2 * np.pi * f / periods[k] + phases[k])
-            R = Rotation.from_rotvec(axes[k, 0] * omegas[k] * f + axes[k, 1] * wobble[k] * wave).as_matrix()
+            R = rot[k]
             t = start[k] + vel[k] * f + sway[k] * np.cos(2 * np.pi * f / periods[k] + phases[k])
             P = np.array([local[int(i)] for i in alive[k]])
             cam = P @ R.T + t
@@ -86,7 +90,7 @@ def make_scene(n_frames=300, seed=0, points=(150, 100, 80), enter=(0, 0, 100), l
         frames_v.append(np.concatenate(f_v)[order])
         frames_truth.append(np.concatenate(f_t)[order])
         stamps.append(1_000_000_000 + f * 33_333_333)
-    return Scene(frames_ids, frames_u, frames_v, frames_truth, stamps)
+    return Scene(frames_ids, frames_u, frames_v, frames_truth, stamps, frames_R)
 
 
 def id_switches(results):
@@ -199,6 +203,53 @@ def test_poses_one_per_object_at_newest_frame():
         # The pose is fitted on the tracks complete over the window, a subset of those in view.
         centroid = [out.u[out.labels == obj].mean(), out.v[out.labels == obj].mean()]
         np.testing.assert_allclose(out.translations[k, :2], centroid, atol=10.0)
+        # Weak perspective: depth as a multiple of the window's mean depth.
+        assert 0.9 < out.translations[k, 2] < 1.1
+
+
+def pose_frames(results, scene):
+    """ReplayFrames of an online run, for the replay pose score."""
+    from ms_ros.core.replay_scoring import ReplayFrame
+    stamp_index = {s: f for f, s in enumerate(scene.stamps)}
+    return [ReplayFrame(out.stamp, out.labels, truth, dict(zip(out.object_ids.tolist(), out.rotations)),
+                        scene.rotations[stamp_index[out.stamp]]) for out, truth in results]
+
+
+def test_chained_poses_meet_the_relative_rotation_error_over_the_window():
+    # The acceptance of the pose output: median error of each object's 30-frame relative rotation
+    # <= 3 degrees, with the tracker-like noise of the scene (0.3 px) and features coming and going.
+    from ms_ros.core.replay_scoring import pose_error_summary
+    scene = make_scene(n_frames=100, seed=5, points=(80, 60), enter=(0, 0), leave=(None, None),
+                       noise=0.3, churn=0.01)
+    seg = OnlineSegmenter(segmenter_factory=oracle_factory(scene), min_frames=10)
+    results, _ = run(seg, scene)
+    for out, _ in results:
+        assert np.all(np.isfinite(out.rotations)) and np.all(np.isfinite(out.translations))
+    frames = pose_frames(results, scene)
+    score = pose_error_summary(frames, lag=30)
+    assert [o['true'] for o in score['per_object']] == [0, 1]
+    for o in score['per_object']:
+        assert o['lag'] == 30 and o['n'] == len(results) - 30
+        assert o['median'] < 1.0, score['per_object']    # measured 0.12 and 0.17
+    # Not the identity: the objects turn by tens of degrees over a window.
+    R = np.stack([out.rotations for out, _ in results])
+    assert rotation_angle(R[-1] @ np.swapaxes(R[0], -1, -2)).min() > 10
+    # Each window's own gauge (rotations relative to its start) would fail the same score.
+    unchained = OnlineSegmenter(segmenter_factory=oracle_factory(scene), min_frames=10)
+    unchained.pose_chains.update = lambda obj, stamps, R_w: np.eye(3) if R_w is None else R_w[-1]
+    bad = pose_error_summary(pose_frames(run(unchained, scene)[0], scene), lag=30)
+    assert bad['median'] > 10, bad['median']
+
+
+def rotation_angle(R):
+    from ms_ros.core.replay_scoring import rotation_angle_deg
+    return rotation_angle_deg(R)
+
+
+def test_camera_model_is_checked():
+    with pytest.raises(ValueError, match='camera_model'):
+        OnlineSegmenter(camera_model='pinhole')
+    assert OnlineSegmenter().camera_model == 'weak-perspective'
 
 
 def test_looped_stream_resets_and_bad_frames_are_counted():

@@ -7,7 +7,8 @@ from scipy.spatial.transform import Rotation
 
 from ms_ros.cli import replay
 from ms_ros.core.replay_scoring import (
-    ReplayFrame, relative_rotation_error_deg, score_replay, truth_from_labels, truth_from_mask)
+    ReplayFrame, frame_indices, pose_error_summary, relative_rotation_error_deg, score_replay,
+    truth_from_labels, truth_from_mask)
 
 try:
     import ms_ros.nodes.segmentation_node  # noqa: F401
@@ -46,7 +47,7 @@ def test_score_replay_counts_errors_switches_and_pose_errors():
         true_R = np.stack([rot[k], rot[k]])
         frames.append(ReplayFrame(k, pred, truth, est, true_R))
     frames.append(ReplayFrame(99, np.zeros(3), np.full(3, -1)))  # nothing scorable
-    s = score_replay(frames, pose_lag=1)
+    s = score_replay(frames, pose_lag=1, min_pose_lag=1)
     assert s['frames_scored'] == 8
     assert s['misclassification_per_frame'][2] == (2, pytest.approx(0.1))
     assert s['misclassification'] == pytest.approx(0.1 / 8)
@@ -57,10 +58,52 @@ def test_score_replay_counts_errors_switches_and_pose_errors():
     A = Rotation.random(random_state=1).as_matrix()
     for k, fr in enumerate(frames[:8]):
         fr.est_poses = {p: rot[k] @ A for p in fr.est_poses}
-    s = score_replay(frames, pose_lag=2)
-    # Pairs that straddle the id swap (frames 2-4 and 3-5, both objects) are skipped.
-    assert s['pose_error_deg']['n'] == 2 * (8 - 2) - 2 * 2
+    s = score_replay(frames, pose_lag=2, min_pose_lag=1)
+    # Tracks are (true object, output id): the swap at frame 4 splits each object in two tracks
+    # of 4 frames, 2 pairs each.
+    assert s['pose_error_deg']['n'] == 8 and s['pose_error_deg']['lag'] == 2
     assert s['pose_error_deg']['max'] < 1e-6
+    assert [(o['true'], o['ids'], o['n']) for o in s['pose_error_deg']['per_object']] == [
+        (0, [3, 7], 4), (1, [3, 7], 4)]
+    # The default lag (30, at least 10) finds no track long enough in 8 frames.
+    assert score_replay(frames)['pose_error_deg']['n'] == 0
+
+
+def _track(R_true, R_est, stamps):
+    truth = np.zeros(6, np.int64)
+    return [ReplayFrame(int(s), np.full(6, 4), truth, {4: Re}, Rt[None])
+            for s, Re, Rt in zip(stamps, R_est, R_true)]
+
+
+def test_pose_score_is_the_relative_rotation_over_the_window():
+    f = np.arange(40)
+    R = Rotation.from_rotvec(np.column_stack([0.01 * f, 0.02 * f, 0.005 * f])).as_matrix()
+    stamps = 1_000_000_000 + f * 33_333_333
+    flip = np.diag([1.0, 1.0, -1.0])
+    # Exact up to a constant gauge and the depth mirror: error 0 over 30 frames (10 pairs).
+    est = flip @ R @ flip @ Rotation.random(random_state=3).as_matrix()
+    s = pose_error_summary(_track(R, est, stamps))
+    assert s['lag'] == 30 and s['n'] == 10 and s['max'] < 1e-6
+    # The mirror is one choice per track, not per pair: a chain that flips halfway is wrong.
+    half = np.concatenate([est[:20], R[20:]])
+    assert pose_error_summary(_track(R, half, stamps))['median'] > 5
+    # A drift of 0.1 degrees per frame (about the object's z axis): 3 degrees over the window.
+    drift = R @ Rotation.from_rotvec(np.outer(np.radians(0.1) * f, [0, 0, 1])).as_matrix()
+    per = pose_error_summary(_track(R, drift, stamps))['per_object']
+    assert per == [{'true': 0, 'ids': [4], 'lag': 30, 'n': 10, 'median': pytest.approx(3.0, abs=0.05),
+                    'max': pytest.approx(3.0, abs=0.05)}]
+    # Dropped frames keep their place on the clock: without frame 5, pair (5, 35) is skipped,
+    # not shifted.
+    frames = _track(R, drift, stamps)
+    del frames[5]
+    dropped = pose_error_summary(frames)
+    assert dropped['n'] == 9 and dropped['median'] == pytest.approx(3.0, abs=0.05)
+    # A short track (15 frames) is scored over its longest lag, 14.
+    per = pose_error_summary(_track(R[:15], drift[:15], stamps[:15]))['per_object'][0]
+    assert per['lag'] == 14 and per['n'] == 1 and per['median'] == pytest.approx(1.4, abs=0.05)
+    # Below 10 frames of lag there is no score.
+    assert pose_error_summary(_track(R[:10], drift[:10], stamps[:10]))['n'] == 0
+    assert frame_indices(stamps[[0, 1, 3, 4]]).tolist() == [0, 1, 3, 4]
 
 
 def test_relative_rotation_error_ignores_depth_reversal():
@@ -184,7 +227,10 @@ def test_replay_image_bag_json(capsys, tmp_path, repo_root):
     assert len(res['misclassification_per_frame']) == res['frames_scored']
     assert res['misclassification'] < 0.05
     assert res['id_switches'] <= 1
-    assert res['pose_error_deg']['n'] > 0 and res['pose_error_deg']['median'] < 10
+    # Published rotations, chained across windows, against the truth over the 30-frame window.
+    pose = res['pose_error_deg']
+    assert pose['lag'] == 30 and pose['n'] > 0 and pose['median'] < 5
+    assert [o['true'] for o in pose['per_object']] == [0, 1]
 
 
 @pytest.mark.skipif(not HAVE_SEGMENTER, reason='ms_ros.nodes.segmentation_node not available yet')

@@ -176,3 +176,26 @@ def test_warm_start_keeps_a_good_previous_labelling():
     rng = np.random.default_rng(0)
     labels = RobustSIMSegmenter(n_objects=3).fit_predict(X, init_labels=rng.integers(0, 3, truth.size))
     assert misclassification(labels, truth) <= 0.01
+
+
+def test_warm_start_rank_narrows_the_scan_and_keeps_the_result():
+    X, truth = rigid_scene(2, seed=13)
+    cold = RobustSIMSegmenter().fit(X)
+    init = cold.labels_.copy()
+    init[:4] = -1
+    warm = RobustSIMSegmenter().fit(X, init_labels=init, init_rank=cold.rank_)
+    assert warm.n_objects_ == 2 and misclassification(warm.labels_, truth) <= 0.01
+    # Three ranks per k around the previous rank per object, instead of 2k..4k.
+    assert len(warm.scores_) < len(cold.scores_)
+    assert all(abs(r - cold.rank_ * k / 2) <= 1.5 for k, r in warm.scores_)
+    # Without init_labels the rank hint means nothing and is ignored.
+    assert RobustSIMSegmenter().fit(X, init_rank=cold.rank_).scores_.keys() == cold.scores_.keys()
+
+
+def test_many_trajectories_use_nystrom_landmarks_and_stay_accurate():
+    X, truth = rigid_scene(2, points=150, F=20, seed=14)
+    exact = RobustSIMSegmenter(n_objects=2).fit(X)
+    approx = RobustSIMSegmenter(n_objects=2, max_dense=200, n_landmarks=120).fit(X)
+    assert misclassification(approx.labels_, truth) <= 0.01
+    assert np.array_equal(approx.labels_, exact.labels_)
+    assert approx.affinity_.shape == (300, 300)

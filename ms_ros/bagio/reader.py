@@ -28,9 +28,11 @@ class TopicInfo:
     latched: bool = False
 
 
-def _one_line(err):
+def _one_line(err, limit=160):
     text = ' '.join(str(a) for a in getattr(err, 'args', ()) if a) or type(err).__name__
-    return ' '.join(text.split())
+    text = ' '.join(text.split())
+    # Decoders quote the offending bytes: random data must not fill the user's terminal.
+    return text if len(text) <= limit else text[:limit - 3] + '...'
 
 
 class BagReader:

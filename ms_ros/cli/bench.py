@@ -23,16 +23,30 @@ from ms_ros.synth.rigid_trajectories import random_rigid_trajectories
 DEFAULT_HOPKINS = pathlib.Path(__file__).resolve().parents[3] / 'shared' / 'data' / 'hopkins155-dev'
 
 
-def median_seconds(fn, repeats, budget_s=20.0):
-    """Median wall time of fn() over repeats runs (fewer when one run is slow)."""
-    times = []
-    start = time.perf_counter()
-    for _ in range(repeats):
+def median_seconds(fn, repeats, budget_s=5.0, warm_up=True):
+    """Median wall time of fn() over repeats runs after one untimed run (fewer when slow).
+
+    The machine is shared: the median CPU time of the same runs is kept too
+    (median_seconds.last_cpu), as the cost without other processes' interference.
+    """
+    if warm_up:
         t0 = time.perf_counter()
         fn()
+        # A slow method: its warm-up run is the measurement's first sample.
+        first = time.perf_counter() - t0
+        if first > budget_s:
+            median_seconds.last_cpu = None
+            return first, 1
+    times, cpu = [], []
+    start = time.perf_counter()
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        fn()
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         if time.perf_counter() - start > budget_s and len(times) >= 1:
             break
+    median_seconds.last_cpu = float(np.median(cpu))
     return float(np.median(times)), len(times)
 
 
@@ -55,14 +69,15 @@ def bench_scaling(methods, repeats, quick):
             seg = registry.make_segmenter(method, n_objects=2)
             t, reps = median_seconds(lambda: seg.fit(X), repeats)
             err = misclassification(seg.labels_, truth)
-            rows['vs_N'][N] = {'seconds': t, 'repeats': reps, 'error': err}
+            rows['vs_N'][N] = {'seconds': t, 'cpu_seconds': median_seconds.last_cpu, 'repeats': reps,
+                               'error': err}
             _log(f'  {method:22s} N={N:5d} F=30   {t * 1e3:9.2f} ms  err {err * 100:5.2f} %')
             slow = t > 5.0
         for F in Fs:
             X, truth = random_rigid_trajectories((150, 150), F=F, seed=F)
             seg = registry.make_segmenter(method, n_objects=2)
             t, reps = median_seconds(lambda: seg.fit(X), repeats)
-            rows['vs_F'][F] = {'seconds': t, 'repeats': reps,
+            rows['vs_F'][F] = {'seconds': t, 'cpu_seconds': median_seconds.last_cpu, 'repeats': reps,
                                'error': misclassification(seg.labels_, truth)}
             _log(f'  {method:22s} N=  300 F={F:<4d} {t * 1e3:9.2f} ms')
         out[method] = rows
@@ -107,25 +122,37 @@ def bench_hopkins(directory, repeats, with_baselines):
             contenders['sklearn-spectral'] = sklearn_spectral
         except ImportError as err:
             _log(f'  (no scikit-learn baseline: {err})')
-    results = {name: {'errors': [], 'seconds': []} for name in contenders}
+    results = {name: {'errors': [], 'seconds': [], 'cpu': []} for name in contenders}
+    fn0 = contenders['sim']
     for fname, X, s in load_hopkins(directory):
         n = len(np.unique(s))
+        fn0(X, n)      # warm-up (imports, first-call costs) outside the timing
         for name, fn in contenders.items():
             reps = repeats if name == 'sim' else 1
-            times = []
+            times, cpu = [], []
             for _ in range(reps):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 labels = fn(X, n)
                 times.append(time.perf_counter() - t0)
+                cpu.append(time.process_time() - c0)
             results[name]['errors'].append(misclassification(labels, s))
             results[name]['seconds'].append(float(np.median(times)))
+            results[name]['cpu'].append(float(np.median(cpu)))
     summary = {}
     for name, r in results.items():
         summary[name] = {'mean_error': float(np.mean(r['errors'])),
                          'median_seconds': float(np.median(r['seconds'])),
+                         'median_cpu_seconds': float(np.median(r['cpu'])),
                          'sequences': len(r['errors'])}
+    for name in summary:
+        if name != 'sim':
+            # Ratios on the same sequences: time per sequence against sim, errors side by side.
+            summary[f'speedup_sim_vs_{name}'] = (summary[name]['median_seconds']
+                                                 / summary['sim']['median_seconds'])
+            summary[f'sim_more_accurate_than_{name}'] = bool(
+                summary['sim']['mean_error'] < summary[name]['mean_error'])
     if 'ssc-admm' in summary:
-        summary['speedup_sim_vs_ssc'] = summary['ssc-admm']['median_seconds'] / summary['sim']['median_seconds']
+        summary['speedup_sim_vs_ssc'] = summary['speedup_sim_vs_ssc-admm']
     return summary
 
 
@@ -150,23 +177,72 @@ def bench_tracker(repeats):
     return out
 
 
-def bench_replay(bag):
-    """End-to-end latency at real time, and throughput at --rate 0, from ms-replay --json."""
+def bench_online(repeats, n_features=300, frames=120):
+    """OnlineSegmenter.process() latency per frame (p50/p99) on a 30 Hz stream of rigid bodies.
+
+    Each background mode of the node: 'process' (the default: the batch fit in a child
+    process), 'off' (the fit in line, every run_every frames).
+    """
+    from ms_ros.core.online import OnlineSegmenter
+    X, _ = random_rigid_trajectories((n_features // 2, n_features - n_features // 2), F=frames, seed=7)
+    ids = np.arange(n_features)
+    out = {}
+    for mode, poses in (('process', True), ('process', False), ('off', True)):
+        seg = OnlineSegmenter(method='sim', background=mode, compute_poses=poses)
+        seg.warm_up()
+        times, fits = [], []
+        try:
+            for f in range(frames):
+                t0 = time.perf_counter()
+                res = seg.process(ids, X[f, :, 0], X[f, :, 1], stamp=int(f * 1e9 / 30))
+                times.append(time.perf_counter() - t0)
+                if res is not None and res.stats.get('ran_segmenter'):
+                    fits.append(res.stats['segment_seconds'])
+                if mode == 'process':
+                    # Real time: the rest of the 33 ms frame period is the child's to fit in.
+                    time.sleep(max(0.0, 1 / 30 - times[-1]))
+        finally:
+            seg.close()
+        t = np.array(times[seg.min_frames:]) * 1e3
+        mode_name = mode if poses else f'{mode}, no poses'
+        out[mode_name] = {'frame_ms_p50': float(np.percentile(t, 50)), 'frame_ms_p99': float(np.percentile(t, 99)),
+                     'fit_ms_median': float(np.median(fits) * 1e3) if fits else None,
+                     'fits': len(fits), 'frames': len(t), 'features': n_features}
+        _log(f'  online {mode_name:18s} p50 {out[mode_name]["frame_ms_p50"]:.1f} ms  '
+             f'p99 {out[mode_name]["frame_ms_p99"]:.1f} ms  fits {len(fits)}')
+    return out
+
+
+def _replay_once(exe, bag, rate, out_dir):
+    t0 = time.perf_counter()
+    proc = subprocess.run([str(exe), str(bag), '--rate', rate, '--json', '--out', out_dir],
+                          capture_output=True, text=True, timeout=900)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        return {'error': proc.stderr.strip().splitlines()[-1:]}
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    frames = summary.get('frames') or 0
+    return {'latency_ms': summary.get('latency_ms'), 'frames': frames,
+            # 'seconds': nodes up, discovery, the bag played and drained (ms-replay's own clock);
+            # wall: the whole command, Python start-up, imports and scoring included.
+            'seconds': summary.get('seconds'), 'fps': summary.get('fps'),
+            'wall_seconds': wall, 'fps_including_startup': frames / wall,
+            'misclassification': summary.get('misclassification')}
+
+
+def bench_replay(bag, all_bags=()):
+    """End-to-end latency at real time, and throughput at --rate 0 on every bag, from ms-replay --json."""
     out = {}
     exe = pathlib.Path(sys.executable).with_name('ms-replay')
-    for rate in ('1', '0'):
-        t0 = time.perf_counter()
-        proc = subprocess.run([str(exe), str(bag), '--rate', rate, '--json',
-                               '--out', f'out/bench_replay_rate{rate}'],
-                              capture_output=True, text=True, timeout=900)
-        wall = time.perf_counter() - t0
-        if proc.returncode != 0:
-            out[f'rate{rate}'] = {'error': proc.stderr.strip().splitlines()[-1:]}
-            continue
-        summary = json.loads(proc.stdout.strip().splitlines()[-1])
-        out[f'rate{rate}'] = {'latency_ms': summary.get('latency_ms'), 'frames': summary.get('frames'),
-                              'wall_seconds': wall, 'fps_including_startup': summary.get('frames', 0) / wall,
-                              'misclassification': summary.get('misclassification')}
+    pathlib.Path('out').mkdir(exist_ok=True)
+    out['rate1'] = _replay_once(exe, bag, '1', 'out/bench_replay_rate1')
+    out['rate1']['bag'] = pathlib.Path(bag).name
+    _log(f'  rate 1 {pathlib.Path(bag).name}: {out["rate1"].get("latency_ms")}')
+    for b in (all_bags or [bag]):
+        name = pathlib.Path(b).name
+        out[f'rate0 {name}'] = _replay_once(exe, b, '0', f'out/bench_replay_rate0_{name}')
+        r = out[f'rate0 {name}']
+        _log(f'  rate 0 {name}: {r.get("fps")} fps, {r.get("fps_including_startup")} fps whole command')
     return out
 
 
@@ -197,7 +273,8 @@ def main(argv=None):
     p.add_argument('--repeats', type=int, default=7)
     p.add_argument('--quick', action='store_true', help='fewer sizes, for a smoke run')
     p.add_argument('--bag', default=None, help='bag for the end-to-end section (default: bundled demo bag)')
-    p.add_argument('--skip', default='', help='comma list of sections to skip: scaling,hopkins,tracker,replay')
+    p.add_argument('--skip', default='', help='comma list of sections to skip: '
+                   'scaling,hopkins,tracker,online,replay')
     args = p.parse_args(argv)
     skip = set(filter(None, args.skip.split(',')))
     results = {'machine': {'cpus': os.cpu_count()}, 'time': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}
@@ -230,11 +307,14 @@ def main(argv=None):
             results['tracker'] = bench_tracker(args.repeats)
         except ImportError as err:
             _log(f'skip tracker: {err}')
+    if 'online' not in skip:
+        _log('OnlineSegmenter per-frame latency')
+        results['online'] = bench_online(args.repeats)
     if 'replay' not in skip:
         bag = args.bag or _default_bag()
         if bag:
             _log(f'end-to-end replay of {bag}')
-            results['replay'] = bench_replay(bag)
+            results['replay'] = bench_replay(bag, [] if args.bag else _all_bags())
         else:
             _log('skip replay: no bundled bag')
 
@@ -244,6 +324,11 @@ def main(argv=None):
     print_table(results)
     print(f'\nwrote {args.out}')
     return 0
+
+
+def _all_bags():
+    here = pathlib.Path.cwd() / 'bags'
+    return sorted(p for p in here.glob('*') if (p / 'metadata.yaml').is_file()) if here.is_dir() else []
 
 
 def _default_bag():
@@ -257,25 +342,44 @@ def _default_bag():
 
 def print_table(r):
     if 'scaling' in r:
-        print('\nsegmentation time per window, median [ms]')
+        print('\nsegmentation time per window, median wall [ms] (F = 30; F varied at N = 300)')
         for m, rows in r['scaling'].items():
             cells = '  '.join(f'N={n}:{v["seconds"] * 1e3:.1f}' for n, v in rows['vs_N'].items())
+            fcells = '  '.join(f'F={f}:{v["seconds"] * 1e3:.1f}' for f, v in rows['vs_F'].items())
             g = r['growth'][m]
-            print(f'  {m:22s} {cells}   ~N^{g["N_exponent"]:.2f} ~F^{g["F_exponent"]:.2f}')
+            print(f'  {m:22s} {cells}   ~N^{g["N_exponent"]:.2f}\n  {"":22s} {fcells}   ~F^{g["F_exponent"]:.2f}')
     if 'hopkins' in r:
         print('\nHopkins155 dev, n given')
         for name, v in r['hopkins'].items():
             if isinstance(v, dict):
                 print(f'  {name:18s} mean error {v["mean_error"] * 100:5.2f} %   '
-                      f'median {v["median_seconds"] * 1e3:8.1f} ms/sequence')
-        if 'speedup_sim_vs_ssc' in r['hopkins']:
-            print(f'  sim is {r["hopkins"]["speedup_sim_vs_ssc"]:.0f}x faster than SSC-ADMM')
+                      f'median {v["median_seconds"] * 1e3:8.1f} ms/sequence (cpu {v["median_cpu_seconds"] * 1e3:.1f})')
+        for name, v in r['hopkins'].items():
+            if name.startswith('speedup_sim_vs_') and name != 'speedup_sim_vs_ssc':
+                other = name[len('speedup_sim_vs_'):]
+                better = r['hopkins'].get(f'sim_more_accurate_than_{other}')
+                print(f'  sim vs {other}: {v:.1f}x faster, {"more" if better else "NOT more"} accurate')
     if 'tracker' in r:
+        print()
         for n, v in r['tracker'].items():
-            print(f'\ntracker 640x480, {n} features: {v["fps"]:.0f} frames/s')
+            print(f'tracker 640x480, {n} features: {v["fps"]:.0f} frames/s')
+    if 'online' in r:
+        print('\nOnlineSegmenter.process per frame, 300 features')
+        for mode, v in r['online'].items():
+            fit = '-' if v['fit_ms_median'] is None else f'{v["fit_ms_median"]:.1f}'
+            print(f'  background={mode:18s} p50 {v["frame_ms_p50"]:.1f} ms  p99 {v["frame_ms_p99"]:.1f} ms  '
+                  f'fit median {fit} ms over {v["fits"]} fits')
     if 'replay' in r:
+        print('\nms-replay')
         for k, v in r['replay'].items():
-            print(f'\nreplay {k}: {v}')
+            if 'error' in v:
+                print(f'  {k}: failed: {v["error"]}')
+                continue
+            lat = v['latency_ms'] or {}
+            p50 = '-' if lat.get('p50') is None else f'{lat["p50"]:.1f}'
+            p99 = '-' if lat.get('p99') is None else f'{lat["p99"]:.1f}'
+            print(f'  {k:32s} {v["frames"]} frames  {v["fps"]:.1f} frames/s (whole command '
+                  f'{v["fps_including_startup"]:.1f})  latency p50 {p50} ms p99 {p99} ms')
 
 
 if __name__ == '__main__':

@@ -20,8 +20,8 @@ EXIT_BAD_INPUT = 2
 DEFAULT_BAG = 'two_bodies'
 # The window of the pictures: as long as the segmentation node's default window.
 WINDOW_FRAMES = 30
-# Lag of the relative-rotation error, as in ms-replay's pose score.
-POSE_LAG = 5
+# Lag of the relative-rotation error, as in ms-replay's pose score: the node's window.
+POSE_LAG = 30
 N_SHOWN_FRAMES = 4
 
 LABELS = '/segmentation/labels'
@@ -190,49 +190,41 @@ def per_object_scores(rec, lag=POSE_LAG):
     The same definitions as ms-replay's summary (ms_ros.core.replay_scoring.score_replay),
     broken down by true object: a feature counts as wrong when its label is not the one
     matched to its true object in that frame (best one-to-one matching); the rotation
-    error is that of the estimated rotation over `lag` frames (R_t R_{t-lag}^T).
+    error is replay_scoring.pose_track_errors: the median geodesic error of the published
+    relative rotation R_t R_{t-lag}^T (or the longest lag >= 10 a short track has).
     """
-    from ms_ros.core.replay_scoring import relative_rotation_error_deg
+    from ms_ros.core.replay_scoring import MIN_POSE_LAG, ReplayFrame, pose_track_errors
     rows = {}
-    index = {s: i for i, s in enumerate(rec.frame_stamps)}
-    history = {}  # true object -> {frame index: (output id, R_est, R_true)}
+    frames = []
     for stamp in sorted(rec.truth):
         truth = rec.truth[stamp]
         pred = rec.labels[stamp]['label']
         if not np.any(truth >= 0):
             continue
+        frames.append(ReplayFrame(stamp, pred, truth, rec.est_poses.get(stamp, {}),
+                                  rec.true_poses.get(stamp)))
         wrong, mapping = wrong_features(pred, truth)
         matched = {t: p for p, t in mapping.items()}
-        f = index.get(stamp, len(index) + len(history))
         for t in np.unique(truth[truth >= 0]).tolist():
-            row = rows.setdefault(t, {'true': t, 'counts': [], 'wrong': 0, 'n': 0, 'ids': [],
-                                      'rot': []})
+            row = rows.setdefault(t, {'true': t, 'counts': [], 'wrong': 0, 'n': 0, 'ids': []})
             on = truth == t
             row['counts'].append(int(on.sum()))
             row['n'] += int(on.sum())
             row['wrong'] += int((wrong & on).sum())
             p = matched.get(t)
-            if p is None:
-                continue
-            row['ids'].append(p)
-            est = rec.est_poses.get(stamp, {})
-            true = rec.true_poses.get(stamp)
-            if p in est and true is not None and t < len(true):
-                track = history.setdefault(t, {})
-                track[f] = (p, est[p], true[t])
-                old = track.get(f - lag)
-                if old is not None and old[0] == p:
-                    row['rot'].append(float(relative_rotation_error_deg(
-                        old[1], est[p], old[2], true[t])))
+            if p is not None:
+                row['ids'].append(p)
+    pose = pose_track_errors(frames, lag, min(lag, MIN_POSE_LAG))
     out = []
     for t, row in sorted(rows.items()):
         ids = row['ids']
+        rot = [e for track in pose.get(t, []) for e in track['errors']]
         out.append({
             'true': t,
             'id': int(np.bincount(ids).argmax()) if ids else -1,
             'features': int(np.median(row['counts'])),
             'misclassification': row['wrong'] / row['n'] if row['n'] else None,
-            'rotation_error_deg': float(np.median(row['rot'])) if row['rot'] else None,
+            'rotation_error_deg': float(np.median(rot)) if rot else None,
             'id_switches': int(sum(a != b for a, b in zip(ids[:-1], ids[1:]))),
             'frames': len(row['counts']),
         })
@@ -506,7 +498,8 @@ def format_report(bag, res, rows, custom, paths, notes, seconds, rec_poses=None)
         lines += ['  id: its object id in /segmentation/labels; features: per frame (median);',
                   f"  wrong: labelled as another object, over {res.get('frames_scored', 0)} "
                   'labelled frames;',
-                  f'  rot. error: median error of the published rotation over {POSE_LAG} frames;',
+                  f'  rot. error: median error of the published relative rotation over {POSE_LAG} frames',
+                  '  (R_t R_t-lag^T against the truth; the longest lag >= 10 for shorter tracks);',
                   "  (window): error of the rotation over the last window, by factorization "
                   "of the object's tracks."]
         n_poses, n_identity = identity_rotations(rec_poses)

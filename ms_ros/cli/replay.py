@@ -56,7 +56,8 @@ def parse_args(argv=None):
                    help='1 = real time, 0 = as fast as the nodes keep up (default 0)')
     p.add_argument('--image-topic', metavar='T', help='image topic (default: found by type)')
     p.add_argument('--json', action='store_true', help='print one JSON object')
-    p.add_argument('--pose-lag', type=int, default=5, help=argparse.SUPPRESS)
+    # Lag of the relative-rotation pose score: the node's default window (DESIGN.md acceptance).
+    p.add_argument('--pose-lag', type=int, default=30, help=argparse.SUPPRESS)
     # Frames ahead of the pipeline at --rate 0; 1 measured fastest on two busy cores.
     p.add_argument('--max-in-flight', type=int, default=1, help=argparse.SUPPRESS)
     # The tracking half alone (benchmarks, or a bag for another segmenter).
@@ -340,7 +341,7 @@ def _play(args, context, executor, nodes, player, recorder, frame, n_frames, ans
     return result
 
 
-def score_recording(path, pose_lag=5):
+def score_recording(path, pose_lag=30):
     """Ground-truth scores of a replay recording (empty dict parts where the truth is missing)."""
     from rclpy.serialization import deserialize_message
     from geometry_msgs.msg import PoseArray
@@ -410,8 +411,11 @@ def _summary(res):
                      f"{100 * res['misclassification_median']:.2f} % over {res['frames_scored']} "
                      f"frames; object-id switches {res['id_switches']}")
         if pe['n']:
-            lines.append(f"  pose error ({res['pose_lag']}-frame relative rotation): median "
+            lines.append(f"  pose error (relative rotation over {pe['lag']} frames): median "
                          f"{pe['median']:.2f} deg, p90 {pe['p90']:.2f} deg, max {pe['max']:.2f} deg")
+            lines.append('    per object: ' + ', '.join(
+                f"{o['true']} (id {'/'.join(map(str, o['ids']))}, {o['lag']} frames) {o['median']:.2f} deg"
+                for o in pe['per_object']))
     elif res['segmenter']:
         lines.append('  no ground truth in the bag to score against')
     if res['ack_timeouts']:

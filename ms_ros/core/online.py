@@ -7,7 +7,9 @@ subspace (rank <= 4 with its translation, Costeira & Kanade 1998 section 2)
 fitted on its members in the current window, and the nearest subspace over the
 rows where the feature was observed. Object ids stay stable through
 ObjectAssociator; poses come from recover_shape_and_motion on each object's
-window trajectories (section 2.2), taken at the newest frame. With background=
+window trajectories (section 2.2; weak perspective by default, the tracker's sigma),
+chained across windows per object id (ms_ros.core.pose_tracking) so that rotations of
+different frames compare. With background=
 'thread' or 'process' the batch fit runs beside the frames (the first one in line),
 so the per-frame cost is the labelling alone.
 """
@@ -25,11 +27,14 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ms_ros.core.association import ObjectAssociator
+from ms_ros.core.pose_tracking import CAMERA_MODELS, RotationChains, window_motion, window_sigma
 from ms_ros.core.registry import make_segmenter
 from ms_ros.core.window import SlidingWindow
 
 # Below this many members an object's subspace (mean + 3 directions) is not determined.
 _MIN_MEMBERS = 5
+# Tracks an object needs over a span for its rotation over that span (C-K section 2.2).
+_POSE_MEMBERS = 6
 
 
 @dataclass
@@ -55,29 +60,30 @@ def _nan_sigma(sigma):
     return np.where(known, sigma, np.median(sigma[known]))
 
 
-def _pose_at_newest(X_obj):
-    """(R (3,3), t (3,)) of an object at the last frame of X_obj (F, P, 2)."""
-    from ms_ros.core.shape_motion import recover_shape_and_motion
-    motion = recover_shape_and_motion(X_obj)
-    return np.asarray(motion.rotations[-1], float), np.asarray(motion.translations[-1], float)
+def _pose_at_newest(X_obj, camera='weak-perspective', sigma=1.0):
+    """(rotations (F, 3, 3) of the window or None if undetermined, t (3,) at the last frame of X_obj)."""
+    rotations, translations = window_motion(X_obj, camera=camera, sigma=sigma)
+    return rotations, translations[-1]
 
 
 BACKGROUND_MODES = (False, True, None, 'off', 'thread', 'process')
 
 
-def _fit(factory, params, Xs, sigma):
-    """(labels, rank, seconds) of one batch segmentation, or the exception it raised."""
+def _fit(factory, params, Xs, sigma, warm=None):
+    """(labels, rank, seconds) of one batch segmentation, or the exception it raised.
+
+    warm: extra fit() arguments of a warm start (init_labels, init_rank; sim only)."""
     t0 = time.perf_counter()
     try:
         seg = factory(**params)
-        seg.fit(Xs, sigma=sigma)
+        seg.fit(Xs, sigma=sigma, **(warm or {}))
         return np.asarray(seg.labels_, np.int64), getattr(seg, 'rank_', None), time.perf_counter() - t0
     except (ValueError, ArithmeticError, np.linalg.LinAlgError, RuntimeError) as exc:
         return exc
 
 
-def _fit_by_name(method, params, Xs, sigma):
-    return _fit(lambda **p: make_segmenter(method, **p), params, Xs, sigma)
+def _fit_by_name(method, params, Xs, sigma, warm=None):
+    return _fit(lambda **p: make_segmenter(method, **p), params, Xs, sigma, warm)
 
 
 def _import_method(method):
@@ -171,7 +177,8 @@ class OnlineSegmenter:
     def __init__(self, method='sim', F=30, run_every=1, min_frames=10, min_track_frames=8,
                  coverage=0.8, segmenter_params=None, n_objects=None, min_assign_frames=3,
                  assign_threshold=4.0, noise_floor=0.5, min_overlap=3, id_memory=30,
-                 spatial_neighbours=5, compute_poses=True, background=False, segmenter_factory=None):
+                 spatial_neighbours=5, compute_poses=True, background=False, segmenter_factory=None,
+                 camera_model='weak-perspective', warm_start=True):
         if int(min_frames) < 2 or int(min_frames) > int(F):
             raise ValueError(f'min_frames must lie in [2, F={F}], got {min_frames}')
         if int(min_track_frames) < 2 or int(min_track_frames) > int(F):
@@ -191,6 +198,11 @@ class OnlineSegmenter:
         self.noise_floor = float(noise_floor)
         self.spatial_neighbours = int(spatial_neighbours)
         self.compute_poses = bool(compute_poses)
+        if camera_model not in CAMERA_MODELS:
+            raise ValueError(f'camera_model must be one of {CAMERA_MODELS}, got {camera_model!r}')
+        self.camera_model = camera_model
+        # Published rotations per object id, to chain each window's gauge onto the last ones.
+        self.pose_chains = RotationChains(history=self.F)
         # background: the batch fit runs in a worker thread ('thread' or True) or process
         # ('process': no GIL shared with the per-frame work) while frames keep being labelled
         # from the last model, so per-frame latency does not carry the fit's cost.
@@ -202,6 +214,8 @@ class OnlineSegmenter:
         self._pool = None
         # Tests and tools may inject any estimator factory (params -> estimator with fit/labels_).
         self._factory = segmenter_factory or (lambda **p: make_segmenter(self.method, **p))
+        self._injected_factory = segmenter_factory is not None
+        self.warm_start = bool(warm_start)
         self.window = SlidingWindow(self.F)
         self.associator = ObjectAssociator(min_overlap=min_overlap, memory=id_memory)
         self.segmenter_errors = 0
@@ -217,6 +231,8 @@ class OnlineSegmenter:
         self._generation = getattr(self, '_generation', -1) + 1
         self._rank = None
         self._segment_seconds = 0.0
+        if hasattr(self, 'pose_chains'):
+            self.pose_chains.reset()
 
     @property
     def dropped(self):
@@ -286,7 +302,7 @@ class OnlineSegmenter:
         if np.count_nonzero(sel) < 2 * _MIN_MEMBERS:
             return False
         self._since_run = 0
-        job = (X[-T:, sel].copy(), _nan_sigma(self.window.sigma[sel]))
+        job = (X[-T:, sel].copy(), _nan_sigma(self.window.sigma[sel]), self._warm_start(win_ids[sel]))
         meta = (win_ids[sel], T, self._generation)
         if self.background != 'off' and self._member_ids.size:
             # (The first fit runs in line: until it there is no model to label frames with.)
@@ -299,11 +315,22 @@ class OnlineSegmenter:
         params.setdefault('n_objects', self.n_objects)
         return params
 
-    def _job(self, Xs, sigma):
+    def _job(self, Xs, sigma, warm=None):
         """Callable and arguments of one fit for the executor (picklable in process mode)."""
         if self.background == 'process':
-            return _fit_by_name, self.method, self._params(), Xs, sigma
-        return _fit, self._factory, self._params(), Xs, sigma
+            return _fit_by_name, self.method, self._params(), Xs, sigma, warm
+        return _fit, self._factory, self._params(), Xs, sigma, warm
+
+    def _warm_start(self, feature_ids):
+        """fit() arguments from the last model (previous labels and rank), or None.
+
+        The window moved by a frame or a few since: the last labelling is a strong candidate
+        and its rank per object narrows sim's rank scan (about 2.5x fewer candidates).
+        """
+        if (self.method != 'sim' or self._injected_factory or self._rank is None
+                or self._member_ids.size == 0 or not self.warm_start):
+            return None
+        return {'init_labels': self._member_labels(feature_ids), 'init_rank': int(self._rank)}
 
     def _executor(self):
         if self._pool is None:
@@ -433,20 +460,42 @@ class OnlineSegmenter:
         return labels
 
     def _poses(self, X, run, cols, labels, object_ids, bases, check):
-        """Rotation and translation at the newest frame of every object in labels, ascending id."""
+        """Rotation and translation at the newest frame of every object in labels, ascending id.
+
+        Per object: shape and motion (C-K section 2.2) of its tracks over the longest span that
+        half of them (at least _POSE_MEMBERS) cover, chained onto its earlier rotations.
+        """
         K = object_ids.size
         rotations = np.tile(np.eye(3), (K, 1, 1))
         translations = np.zeros((K, 3))
-        L = min(max(self._fit_frames, self.min_track_frames), self.window.fill)
+        stamps = self.window.stamps
+        cur_run = np.minimum(run[cols], self.window.fill)
+        min_span = min(3, self.window.fill)
         for k, obj in enumerate(object_ids):
             in_obj = labels == obj
-            # Fallback for an object too thin to factorise: its image centroid, no rotation.
-            translations[k, :2] = [check.u[in_obj].mean(), check.v[in_obj].mean()]
-            if not self.compute_poses or int(obj) not in bases:
+            # Fallback for an object too thin to factorise: its image centroid, at the mean depth.
+            translations[k] = [check.u[in_obj].mean(), check.v[in_obj].mean(), 1.0]
+            if not self.compute_poses:
                 continue
-            members = bases[int(obj)][3]
-            try:
-                rotations[k], translations[k] = _pose_at_newest(X[-L:, members])
-            except (ValueError, ArithmeticError, np.linalg.LinAlgError):
-                pass
+            runs = np.sort(cur_run[in_obj])[::-1]
+            need = max(_POSE_MEMBERS, int(np.ceil(0.5 * runs.size)))
+            R_w = None
+            if runs.size >= need and runs[need - 1] >= min_span:
+                span = int(runs[need - 1])
+                members = cols[in_obj & (cur_run >= span)]
+                sigma = window_sigma(self.window.sigma[members])
+                try:
+                    R_w, translations[k] = _pose_at_newest(X[-span:, members], self.camera_model, sigma)
+                except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+                    R_w = None
+                if R_w is not None and not np.all(np.isfinite(R_w)):
+                    R_w = None
+                if not np.all(np.isfinite(translations[k])):
+                    translations[k] = [check.u[in_obj].mean(), check.v[in_obj].mean(), 1.0]
+                win_stamps = stamps[-span:]
+            else:
+                win_stamps = stamps[-1:]
+            rotations[k] = self.pose_chains.update(int(obj), win_stamps, R_w)
+        if self.compute_poses:
+            self.pose_chains.prune(int(stamps[0]))
         return rotations, translations

@@ -89,22 +89,101 @@ def _summary(values):
             'p90': float(np.percentile(values, 90)), 'max': float(values.max())}
 
 
-def score_replay(frames, pose_lag=5):
+POSE_LAG = 30      # frames: the segmentation node's default window
+MIN_POSE_LAG = 10  # shortest lag scored when no track is long enough for POSE_LAG
+
+
+def frame_indices(stamps):
+    """Frame number of each stamp (ns) on the stream's clock: dropped frames leave gaps."""
+    stamps = np.asarray(stamps, dtype=np.int64)
+    if stamps.size < 2:
+        return np.zeros(stamps.size, np.int64)
+    period = float(np.median(np.diff(np.unique(stamps))))
+    return np.round((stamps - stamps.min()) / period).astype(np.int64)
+
+
+def majority_truth(pred, truth):
+    """{output id: the true object most of its features (with known truth) lie on}."""
+    pred = np.asarray(pred, dtype=np.int64)
+    truth = np.asarray(truth, dtype=np.int64)
+    keep = (pred >= 0) & (truth >= 0)
+    out = {}
+    for p in np.unique(pred[keep]).tolist():
+        out[p] = int(np.bincount(truth[keep & (pred == p)]).argmax())
+    return out
+
+
+def pose_track_errors(frames, lag=POSE_LAG, min_lag=MIN_POSE_LAG):
+    """Relative-rotation errors over `lag` frames of every (true object, output id) track.
+
+    An output id is matched to a true object by the majority of its features' truth; for each
+    frame f of the track that has the frame g = f - L in the same track, the error is the
+    geodesic angle between R_est(f) R_est(g)^T and R_true(f) R_true(g)^T (camera frame, so free
+    of each estimate's object gauge). L = lag, or for a track too short for it the longest
+    lag >= min_lag it has. The depth mirror of an affine camera is one choice per track: the
+    mirror with the smaller median error. Returns {true object: [{'id', 'lag', 'errors'}]}.
+    """
+    index = frame_indices([fr.stamp_ns for fr in frames])
+    tracks = {}   # (true, output id) -> {frame index: (R_est, R_true)}
+    for i, fr in zip(index.tolist(), frames):
+        if fr.true_poses is None or not fr.est_poses:
+            continue
+        for p, t in majority_truth(fr.pred, fr.truth).items():
+            if p in fr.est_poses and 0 <= t < len(fr.true_poses):
+                tracks.setdefault((t, p), {})[i] = (np.asarray(fr.est_poses[p], float),
+                                                    np.asarray(fr.true_poses[t], float))
+    out = {}
+    for (t, p), track in sorted(tracks.items()):
+        keys = np.array(sorted(track))
+        L = min(int(lag), int(keys[-1] - keys[0]))
+        if L < min_lag:
+            continue
+        pairs = [(g, f) for f, g in zip(keys.tolist(), (keys - L).tolist()) if g in track]
+        if not pairs:
+            continue
+        Re0 = np.stack([track[g][0] for g, _ in pairs])
+        Re1 = np.stack([track[f][0] for _, f in pairs])
+        Rt0 = np.stack([track[g][1] for g, _ in pairs])
+        Rt1 = np.stack([track[f][1] for _, f in pairs])
+        est = Re1 @ np.swapaxes(Re0, -1, -2)
+        true = Rt1 @ np.swapaxes(Rt0, -1, -2)
+        err = rotation_angle_deg(np.swapaxes(est, -1, -2) @ true)
+        mirrored = rotation_angle_deg(np.swapaxes(_DEPTH_FLIP @ est @ _DEPTH_FLIP, -1, -2) @ true)
+        if np.median(mirrored) < np.median(err):
+            err = mirrored
+        out.setdefault(t, []).append({'id': int(p), 'lag': L, 'errors': err.tolist()})
+    return out
+
+
+def pose_error_summary(frames, lag=POSE_LAG, min_lag=MIN_POSE_LAG):
+    """The pose score: summary over every pair, and per true object its median and tracks."""
+    per_object = pose_track_errors(frames, lag, min_lag)
+    summary = _summary([e for tracks in per_object.values() for tr in tracks for e in tr['errors']])
+    summary['lag'] = int(lag)
+    summary['per_object'] = []
+    for t, tracks in sorted(per_object.items()):
+        errors = [e for tr in tracks for e in tr['errors']]
+        summary['per_object'].append({
+            'true': int(t), 'ids': [tr['id'] for tr in tracks], 'lag': max(tr['lag'] for tr in tracks),
+            'n': len(errors), 'median': float(np.median(errors)), 'max': float(np.max(errors))})
+    return summary
+
+
+def score_replay(frames, pose_lag=POSE_LAG, min_pose_lag=MIN_POSE_LAG):
     """Scores of a sequence of ReplayFrame in time order.
 
     Returns {'frames_scored', 'misclassification' (mean over scored frames),
     'misclassification_median', 'misclassification_per_frame' [(stamp_ns, error)],
-    'features_scored', 'id_switches', 'pose_error_deg' (summary of relative rotation errors
-    over pose_lag frames), 'pose_lag'}. Features whose truth is -1 are not scored; features
-    the segmenter left unassigned (-1) count as misclassified.
+    'features_scored', 'id_switches', 'pose_error_deg' (pose_error_summary: relative rotation
+    errors over pose_lag frames, or >= min_pose_lag for short tracks, overall and per object),
+    'pose_lag'}. Features whose truth is
+    -1 are not scored; features the segmenter left unassigned (-1) count as misclassified.
     """
     per_frame = []
     n_scored = 0
     id_switches = 0
     matched_pred = {}  # true object -> predicted id it was last matched with
-    history = {}  # true object -> list of (frame index, pred id, R_est, R_true)
-    pose_errors = []
-    for index, fr in enumerate(frames):
+    for fr in frames:
         pred = np.asarray(fr.pred, dtype=np.int64)
         truth = np.asarray(fr.truth, dtype=np.int64)
         keep = truth >= 0
@@ -117,19 +196,6 @@ def score_replay(frames, pose_lag=5):
             if t in matched_pred and matched_pred[t] != p:
                 id_switches += 1
             matched_pred[t] = p
-            if fr.true_poses is None or p not in fr.est_poses or not 0 <= t < len(fr.true_poses):
-                continue
-            track = history.setdefault(t, [])
-            track.append((index, p, np.asarray(fr.est_poses[p]), np.asarray(fr.true_poses[t])))
-            for j, p0, Re0, Rt0 in reversed(track[:-1]):
-                if index - j > pose_lag:
-                    break
-                if index - j == pose_lag and p0 == p:
-                    pose_errors.append(float(relative_rotation_error_deg(
-                        Re0, track[-1][2], Rt0, track[-1][3])))
-                    break
-            # Only the last pose_lag frames can still be a partner.
-            del track[:-pose_lag - 1]
     errors = [e for _, e in per_frame]
     return {
         'frames_scored': len(per_frame),
@@ -138,6 +204,6 @@ def score_replay(frames, pose_lag=5):
         'misclassification_per_frame': per_frame,
         'features_scored': n_scored,
         'id_switches': id_switches,
-        'pose_error_deg': _summary(pose_errors),
+        'pose_error_deg': pose_error_summary(frames, pose_lag, min_pose_lag),
         'pose_lag': int(pose_lag),
     }

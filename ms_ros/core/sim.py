@@ -31,7 +31,8 @@ class RobustSIMSegmenter:
 
     def __init__(self, n_objects=None, alpha=3.0, rank_factors=(2, 4), d=3, n_max=4,
                  tau=4.0, min_silhouette=0.5, outlier_factor=100.0, centre=True, n_init=3,
-                 completion_iter=30, n_refine=2, completion_rank_factors=(2, 4), random_state=0):
+                 completion_iter=30, n_refine=2, completion_rank_factors=(2, 4), max_dense=1000,
+                 n_landmarks=800, random_state=0):
         """Store parameters (RSIM, Ji et al. 2015; model selection: ms_ros.core.subspace).
 
         n_objects: number of motions n (None = estimate in 1..n_max); alpha: affinity power;
@@ -44,7 +45,9 @@ class RobustSIMSegmenter:
         distance labels a trajectory -1; centre: subtract the per-frame mean before the SVD;
         n_init: k-means restarts; completion_iter: ALS iterations for missing data; n_refine:
         rounds of per-object completion, re-segmentation and reassignment when data are
-        missing; completion_rank_factors: ranks (times n) of the first global completions tried.
+        missing; completion_rank_factors: ranks (times n) of the first global completions tried;
+        max_dense: above this many trajectories the spectral embedding is computed on
+        n_landmarks random ones and extended to the rest (Nystrom; None = always exact).
         """
         self.n_objects = n_objects
         self.alpha = alpha
@@ -59,17 +62,21 @@ class RobustSIMSegmenter:
         self.completion_iter = completion_iter
         self.n_refine = n_refine
         self.completion_rank_factors = completion_rank_factors
+        self.max_dense = max_dense
+        self.n_landmarks = n_landmarks
         self.random_state = random_state
 
     # -- public API -------------------------------------------------------------------------
 
-    def fit(self, X, sigma=None, init_labels=None):
+    def fit(self, X, sigma=None, init_labels=None, init_rank=None):
         """Learn labels_, n_objects_, rank_, affinity_, V_ and W_ from X (F, N, 2); returns self.
 
         sigma (N,) pixel noise is accepted for the common interface; the row-normalised V is
         invariant to per-trajectory scaling, so it does not change the result. init_labels (N,)
         (e.g. the previous window's labels, -1 = unknown) is a warm start: it competes with the
         spectral candidates of its number of objects and wins when its silhouette is higher.
+        init_rank (with init_labels: the previous window's rank_) narrows the rank scan to the
+        three ranks around the same rank per object, init_rank * k / k_init, for each k.
         """
         X = np.asarray(X, dtype=float)
         W = measurement_matrix(X)
@@ -80,12 +87,22 @@ class RobustSIMSegmenter:
         usable = obs.sum(axis=0) >= MIN_OBSERVED_FRAMES
         self.usable_ = usable
         self.labels_ = np.full(N, -1, dtype=np.int64)
-        self.affinity_ = np.zeros((N, N))
+        self._affinity = None
         self.V_ = np.zeros((N, 0))
         self.rank_ = 0
         self.scores_ = {}
         self.n_objects_ = 0
         self._init = None
+        self._init_rank = None if init_rank is None or init_labels is None else int(init_rank)
+        # Subspace distances per labelling: most candidate ranks give the same labels.
+        self._dcache = {}
+        try:
+            return self._fit(X, W, obs, usable, N, init_labels)
+        finally:
+            self._dcache = {}
+
+    def _fit(self, X, W, obs, usable, N, init_labels):
+        """fit() after the shared set-up."""
         if init_labels is not None:
             if np.shape(init_labels) != (N,):
                 raise ValueError(f'init_labels must have shape ({N},), got {np.shape(init_labels)}')
@@ -114,15 +131,33 @@ class RobustSIMSegmenter:
             self._single_object(Wf, np.ones_like(obs2), usable)
             return self
         if self.outlier_factor is not None:
-            labels = subspace.flag_outliers(Wf, labels, k, self._dim(Wf), self.outlier_factor, obs2)
+            labels = subspace.flag_outliers(Wf, labels, k, self._dim(Wf), self.outlier_factor, obs2,
+                                            D=self._distances(Wf, labels, k, self._dim(Wf), obs2))
         self._store(usable, labels, k, r, A, V, Wf)
         return self
 
-    def fit_predict(self, X, sigma=None, init_labels=None):
-        """labels_ after fit(X, sigma, init_labels)."""
-        return self.fit(X, sigma, init_labels).labels_
+    def fit_predict(self, X, sigma=None, init_labels=None, init_rank=None):
+        """labels_ after fit(X, sigma, init_labels, init_rank)."""
+        return self.fit(X, sigma, init_labels, init_rank).labels_
+
+    @property
+    def affinity_(self):
+        """(N, N) powered affinity of V_, computed on first use (the online fits never read it)."""
+        if self._affinity is None:
+            self._affinity = spectral.powered_affinity(self.V_, self.alpha)
+        return self._affinity
 
     # -- steps --------------------------------------------------------------------------------
+
+    def _distances(self, W, labels, k, dim, observed=None):
+        """subspace.affine_subspace_distances, remembered per labelling during one fit."""
+        key = (id(W), labels.dtype.str, labels.tobytes(), k, dim, None if observed is None else id(observed))
+        hit = self._dcache.get(key)
+        if hit is None:
+            # W and observed are kept in the entry so that their ids stay unique.
+            hit = (W, observed, subspace.affine_subspace_distances(W, labels, k, dim, observed))
+            self._dcache[key] = hit
+        return hit[2]
 
     def _dim(self, W):
         """Affine subspace dimension usable with 2F rows (d, capped for very short windows)."""
@@ -155,13 +190,13 @@ class RobustSIMSegmenter:
                 labels = self._reassign(Wf, labels, k, obs2)
         score = -np.inf
         if k > 1:
-            D = subspace.affine_subspace_distances(Wf, labels, k, self._dim(Wf), obs2)
+            D = self._distances(Wf, labels, k, self._dim(Wf), obs2)
             score = subspace.subspace_silhouette(D, labels)
         return labels, k, r, A, V, Wf, score
 
     def _reassign(self, W, labels, k, obs2):
         """Every trajectory moved to the object subspace nearest on its observed entries."""
-        D = subspace.affine_subspace_distances(W, labels, k, self._dim(W), obs2)
+        D = self._distances(W, labels, k, self._dim(W), obs2)
         if not np.isfinite(D).all():
             return labels
         new = D.argmin(axis=0)
@@ -190,6 +225,16 @@ class RobustSIMSegmenter:
         k_max = max(2, min(self.n_max, N // (self.d + 2)))
         return list(range(2, k_max + 1))
 
+    def _candidate_ranks(self, k):
+        """Ranks to scan for k objects: rank_factors[0] k .. rank_factors[1] k, or near a warm start."""
+        lo, hi = max(1, self.rank_factors[0] * k), self.rank_factors[1] * k
+        k_init = 0 if self._init is None else np.unique(self._init[self._init >= 0]).size
+        if self._init_rank is None or k_init < 1 or self._init_rank < 1:
+            return range(lo, hi + 1)
+        # The previous window's rank per object (degenerate motions have fewer than 4).
+        centre = int(np.clip(round(self._init_rank * k / k_init), lo, hi))
+        return range(max(lo, centre - 1), min(hi, centre + 1) + 1)
+
     def _segment(self, W, n_given, observed=None):
         """(labels, k, r, affinity, V_r): best candidate over k and r by subspace silhouette."""
         rng = np.random.default_rng(self.random_state)
@@ -200,10 +245,9 @@ class RobustSIMSegmenter:
         s, Vt = spectral.right_singular_vectors(Wc)
         r_cap = max(1, int((s > s[0] * 1e-6).sum())) if s.size and s[0] > 0 else 1
         ks = self._candidate_ks(n_given, N)
-        lo, hi = self.rank_factors
         ranks = {}
         for k in ks:
-            for r in range(max(1, lo * k), hi * k + 1):
+            for r in self._candidate_ranks(k):
                 ranks.setdefault(min(r, r_cap), []).append(k)
         dim = self._dim(W)
         best = {}
@@ -239,11 +283,11 @@ class RobustSIMSegmenter:
         if k not in best:
             return
         labels = np.where(init >= 0, np.searchsorted(ids, init), -1)
-        D = subspace.affine_subspace_distances(W, labels, k, dim)
+        D = self._distances(W, labels, k, dim)
         if not np.isfinite(D).all():
             return
         labels = np.where(labels >= 0, labels, D.argmin(axis=0))
-        D = subspace.affine_subspace_distances(W, labels, k, dim, self._observed)
+        D = self._distances(W, labels, k, dim, self._observed)
         score = subspace.subspace_silhouette(D, labels)
         if score > best[k][0]:
             r = best[k][2]
@@ -252,18 +296,31 @@ class RobustSIMSegmenter:
     def _scan(self, W, Vt, ranks, dim, rng, best, repair):
         """Cluster at every candidate rank r for the object counts ranks[r]; keep the best per k."""
         observed = self._observed
+        N = W.shape[1]
+        landmarks = None
+        if self.max_dense is not None and N > self.max_dense:
+            # Many trajectories: the spectral embedding from a fixed random subset (Nystrom),
+            # O(N m) per rank instead of the N x N affinity.
+            m = max(self.n_landmarks, 2 * (self.d + 2) * max(max(ks) for ks in ranks.values()))
+            landmarks = np.sort(np.random.default_rng(self.random_state).choice(N, min(m, N), replace=False))
+            bufs = (np.empty((landmarks.size,) * 2, np.float32), np.empty((N, landmarks.size), np.float32))
+        else:
+            # One N x N buffer for every rank (the affinity of the winner is recomputed on demand).
+            buf = np.empty((N, N), dtype=np.float32)
         for r in sorted(ranks):
-            A = spectral.powered_affinity(Vt[:r].T, self.alpha)
             k_top = max(ranks[r])
-            M, sqrt_d = spectral.normalized_affinity(A)
-            w, U = spectral.top_eigenvectors(M, k_top, v0=sqrt_d / np.linalg.norm(sqrt_d))
+            if landmarks is None:
+                A = spectral.powered_affinity(Vt[:r].T, self.alpha, out=buf)
+                w, U = spectral.normalized_top_eigenvectors(A, k_top)
+            else:
+                U, w = spectral.nystrom_embedding(Vt[:r].T, landmarks, k_top, self.alpha, bufs)
             for k in sorted(set(ranks[r])):
                 labels = self._cluster(spectral.normalize_rows(U[:, :k]), k, rng, W, dim, repair)
-                D = subspace.affine_subspace_distances(W, labels, k, dim, observed)
+                D = self._distances(W, labels, k, dim, observed)
                 score = subspace.subspace_silhouette(D, labels)
                 self.scores_[(k, r)] = score
                 if k not in best or score > best[k][0]:
-                    best[k] = (score, labels, r, A)
+                    best[k] = (score, labels, r, None)
 
     def _cluster(self, Y, k, rng, W, dim, repair):
         """k-means labels of the embedding Y, without groups too small to be an object.
@@ -283,9 +340,9 @@ class RobustSIMSegmenter:
         labels = np.empty_like(labels)
         labels[keep] = spectral.kmeans(Y[keep], k, rng, n_init=self.n_init)
         labels[small] = 0
-        D = subspace.affine_subspace_distances(W[:, keep], labels[keep], k, dim)
+        D = self._distances(W[:, keep], labels[keep], k, dim)
         if np.isfinite(D).all(axis=0).any():
-            Dall = subspace.affine_subspace_distances(W, np.where(keep, labels, -1), k, dim)
+            Dall = self._distances(W, np.where(keep, labels, -1), k, dim)
             labels[small] = Dall[:, small].argmin(axis=0)
         return labels
 
@@ -294,7 +351,7 @@ class RobustSIMSegmenter:
         rss = {}
         for k, (score, labels, _, _) in best.items():
             if np.isfinite(score):
-                D = subspace.affine_subspace_distances(W, labels, k, dim)
+                D = self._distances(W, labels, k, dim)
                 rss[k] = float(D[labels, np.arange(labels.size)].mean())
         if not rss:
             return 1
@@ -315,7 +372,7 @@ class RobustSIMSegmenter:
         V = np.linalg.svd(Wc, full_matrices=False)[2][:r].T
         if self.outlier_factor is not None and W.shape[1] >= self._dim(Wf) + 2:
             labels = subspace.flag_outliers(Wf, labels, 1, self._dim(Wf), self.outlier_factor, obs2)
-        self._store(usable, labels, 1, r, spectral.powered_affinity(V, self.alpha), V, Wf)
+        self._store(usable, labels, 1, r, None, V, Wf)
 
     def _store(self, usable, labels, k, r, A, V, W):
         """Learned attributes over all N trajectories (unusable ones: label -1, zero rows)."""
@@ -330,8 +387,7 @@ class RobustSIMSegmenter:
         self.labels_ = full
         self.n_objects_ = int(order.size) if k > 1 else 1
         self.rank_ = int(r)
-        self.affinity_ = np.zeros((N, N))
-        self.affinity_[np.ix_(usable, usable)] = A
+        self._affinity = None
         self.V_ = np.zeros((N, V.shape[1]))
         self.V_[usable] = spectral.normalize_rows(V)
         self.W_ = W

@@ -37,16 +37,33 @@ def right_singular_vectors(W):
     return s, Vt
 
 
-def powered_affinity(V, alpha=3.0):
-    """A = max(V_n V_n^T, 0)^alpha with V_n the row-normalised V (RSIM, Ji et al. 2015, eq. 6)."""
+def powered_affinity(V, alpha=3.0, out=None, V_cols=None):
+    """A = max(V_n V_n^T, 0)^alpha with V_n the row-normalised V (RSIM, Ji et al. 2015, eq. 6).
+
+    out: an (N, N) buffer to fill (float64 or float32), reused across candidate ranks: a fresh
+    N x N array per rank costs more in page faults than the arithmetic does. V_cols: the
+    affinities of V's rows to these rows instead, (N, M) (Nystrom landmarks).
+    """
     Vn = normalize_rows(np.asarray(V, dtype=float))
-    A = Vn @ Vn.T
-    np.maximum(A, 0.0, out=A)
-    if alpha == 3:
-        # Two multiplies instead of pow: this runs once per candidate rank.
-        A *= A * A
-    else:
-        A **= alpha
+    Vc = Vn if V_cols is None else normalize_rows(np.asarray(V_cols, dtype=float))
+    N, M = Vn.shape[0], Vc.shape[0]
+    A = np.empty((N, M)) if out is None else out
+    Vn = Vn.astype(A.dtype, copy=False)
+    Vc = Vc.astype(A.dtype, copy=False)
+    # Row blocks whose scratch stays in cache (about 1 MB), so each pass is cheap.
+    step = max(1, min(N, (1 << 17) // max(M, 1)))
+    scratch = np.empty((min(step, N), M), dtype=A.dtype)
+    for i in range(0, N, step):
+        B = A[i:i + step]
+        np.dot(Vn[i:i + step], Vc.T, out=B)
+        np.maximum(B, 0.0, out=B)
+        if alpha == 3:
+            # Two multiplies instead of pow: this runs once per candidate rank.
+            T = scratch[:B.shape[0]]
+            np.multiply(B, B, out=T)
+            np.multiply(B, T, out=B)
+        else:
+            np.power(B, alpha, out=B)
     return A
 
 
@@ -74,6 +91,60 @@ def top_eigenvectors(M, k, v0=None):
     return w[::-1], U[:, ::-1]
 
 
+def normalized_top_eigenvectors(A, k, v0=None):
+    """(eigenvalues (k,), eigenvectors (N, k)) of M = D^-1/2 A D^-1/2 without forming M.
+
+    Lanczos needs only products with M, diag(s) A diag(s) x, so A's buffer is used as it is
+    (also in float32: half the memory traffic). The start vector is D^1/2 1, M's top
+    eigenvector (Ng, Jordan & Weiss 2001), unless v0 is given.
+    """
+    N = A.shape[0]
+    k = min(k, N)
+    d = A.sum(axis=1, dtype=float)
+    sqrt_d = np.sqrt(np.maximum(d, np.finfo(float).tiny))
+    inv = (1.0 / sqrt_d)[:, None]
+    if N <= _DENSE_EIG_MAX_N or k >= N // 4:
+        return top_eigenvectors(A * inv * inv.T, k)
+    dtype = A.dtype
+
+    def matmat(X):
+        X = X.reshape(N, -1)
+        return (A @ (X * inv).astype(dtype, copy=False)).astype(float, copy=False) * inv
+    v1 = sqrt_d / np.linalg.norm(sqrt_d)
+    op = scipy.sparse.linalg.LinearOperator((N, N), matvec=matmat, matmat=matmat, dtype=float)
+    try:
+        w, U = scipy.sparse.linalg.eigsh(op, k=k, which='LA', tol=1e-5, ncv=min(N, max(2 * k + 1, 20)),
+                                         v0=v1 if v0 is None else v0)
+        order = np.argsort(w)[::-1]
+        return w[order], U[:, order]
+    except scipy.sparse.linalg.ArpackError:
+        return top_eigenvectors(A * inv * inv.T, k)
+
+
+def nystrom_embedding(V, landmarks, k, alpha=3.0, buffers=None):
+    """(Y (N, k_max) unnormalised spectral embedding of all N rows, eigenvalues) from m landmarks.
+
+    The normalised-cut eigenvectors are computed on the m x m affinity of the landmark rows
+    of V only and extended to every row by the Nystrom formula (Fowlkes, Belongie, Chung &
+    Malik, PAMI 2004, eq. 4; Bengio et al. 2004): y(x) = sum_j A(x, j) u_j / (sqrt(d_j) w),
+    up to a per-row factor that the row normalisation before k-means removes. O(N m) instead
+    of O(N^2). buffers: optional float32 (m, m) and (N, m) arrays reused between calls.
+    """
+    V = np.asarray(V, dtype=float)
+    Vl = V[landmarks]
+    m, N = len(landmarks), V.shape[0]
+    if buffers is None:
+        buffers = (np.empty((m, m), np.float32), np.empty((N, m), np.float32))
+    A = powered_affinity(Vl, alpha, out=buffers[0])
+    w, U = normalized_top_eigenvectors(A, k)
+    d = A.sum(axis=1, dtype=float)
+    inv = 1.0 / np.sqrt(np.maximum(d, np.finfo(float).tiny))
+    C = powered_affinity(V, alpha, out=buffers[1], V_cols=Vl)
+    # Eigenvalues near zero would blow their (useless) coordinates up: floor them.
+    P = (U * inv[:, None]) / np.maximum(w, 1e-6)[None, :]
+    return (C @ P.astype(C.dtype)).astype(float), w
+
+
 def spectral_embedding(A, k):
     """(Y (N, k) row-normalised top-k eigenvectors of the normalised affinity, eigenvalues (k,))."""
     M, sqrt_d = normalized_affinity(A)
@@ -89,7 +160,9 @@ def _kmeans_pp(Y, k, rng):
     d2 = ((Y - centres[0]) ** 2).sum(axis=1)
     for j in range(1, k):
         total = d2.sum()
-        i = rng.choice(len(Y), p=d2 / total) if total > 0 else rng.integers(len(Y))
+        # rng.choice(len(Y), p=d2 / total) without its argument checks: the same draw.
+        i = int(np.searchsorted(np.cumsum(d2) / total, rng.random(), side='right')) if total > 0 \
+            else rng.integers(len(Y))
         centres[j] = Y[i]
         d2 = np.minimum(d2, ((Y - centres[j]) ** 2).sum(axis=1))
     return centres
@@ -109,8 +182,8 @@ def _lloyd(Y, centres, n_iter):
         counts = np.bincount(labels, minlength=k)
         if (counts == 0).any():
             return None
-        centres = np.zeros_like(centres)
-        np.add.at(centres, labels, Y)
+        # Cluster sums as one product with the k x N indicator (np.add.at is an unbuffered loop).
+        centres = (labels == np.arange(k)[:, None]).astype(Y.dtype) @ Y
         centres /= counts[:, None]
     cost = float(((Y - centres[labels]) ** 2).sum())
     return labels, cost

@@ -35,7 +35,7 @@ def affine_subspace_distances(W, labels, k, d=3, observed=None):
         C = W[:, members] - mean
         # Basis of the group's subspace from the small 2F x 2F scatter matrix.
         m = C.shape[0]
-        _, U = scipy.linalg.eigh(C @ C.T, subset_by_index=[m - d, m - 1], driver='evx',
+        _, U = scipy.linalg.eigh(C @ C.T, subset_by_index=[m - d, m - 1], driver='evr',
                                  check_finite=False)
         R = W - mean
         if O is None:
@@ -79,15 +79,17 @@ def residual_outliers(D, factor):
     return nearest > factor * max(scale, np.finfo(float).tiny)
 
 
-def flag_outliers(W, labels, k, d, factor, observed=None, n_iter=2, trim=0.2):
+def flag_outliers(W, labels, k, d, factor, observed=None, n_iter=2, trim=0.2, D=None):
     """Labels with gross outliers set to -1, refitting the subspaces without them each round.
 
     A trajectory far from every object subspace (a tracking failure) would otherwise pull the
-    least-squares subspace of its group towards itself and hide.
+    least-squares subspace of its group towards itself and hide. D: the distances of `labels`
+    when the caller has them already (affine_subspace_distances(W, labels, k, d, observed)).
     """
     # Start from trimmed fits: each group refitted without its worst-fitting fifth, which
     # removes the pull of any gross outlier while barely moving a clean group's subspace.
-    D = affine_subspace_distances(W, labels, k, d, observed)
+    if D is None:
+        D = affine_subspace_distances(W, labels, k, d, observed)
     own = D[np.maximum(labels, 0), np.arange(labels.size)]
     flagged = np.zeros(labels.size, dtype=bool)
     for j in range(k):

@@ -10,7 +10,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-DROP_KINDS = ('duplicate_stamp', 'nonfinite', 'duplicate_id', 'empty', 'reset')
+DROP_KINDS = ('duplicate_stamp', 'nonfinite', 'duplicate_id', 'empty', 'reset', 'id_restart')
+# A restarted tracker hands out its ids again from 0: old ids now name other points. Seen as most
+# of a frame's ids either unknown to the window yet not above the highest id held (a tracker that
+# counts up never does that), or far from where the window last saw them, against the recent motion.
+RESTART_FRACTION = 0.5
+RESTART_MIN_POINTS = 5
+RESTART_JUMP_PX = 20.0
+RESTART_JUMP_FACTOR = 5.0
 
 
 @dataclass
@@ -70,6 +77,7 @@ class SlidingWindow:
         self._head = -1      # ring slot of the newest frame
         self._fill = 0
         self._newest = None
+        self._max_id = -1    # highest id pushed since the reset
 
     # -- state ---------------------------------------------------------
     @property
@@ -94,8 +102,9 @@ class SlidingWindow:
     def push(self, ids, u, v, sigma=None, stamp=0):
         """Add one frame; returns a FrameCheck saying whether it was kept and what was dropped.
 
-        A stamp older than the newest frame (a looped bag) resets the window first;
-        the same stamp again is dropped as a duplicate.
+        A stamp older than the newest frame (a looped bag) resets the window first, and so
+        do feature ids that start again (a restarted tracker, see ids_restarted); the same
+        stamp again is dropped as a duplicate.
         """
         stamp = int(stamp)
         if self._fill and stamp == self.last_stamp:
@@ -113,6 +122,12 @@ class SlidingWindow:
             self.dropped['reset'] += 1
             counts['reset'] = 1
             self.reset()
+        elif self._fill and self.ids_restarted(ids, u, v):
+            self.dropped['reset'] += 1
+            self.dropped['id_restart'] += 1
+            counts['reset'] = counts['id_restart'] = 1
+            self.reset()
+        self._max_id = max(self._max_id, int(ids.max()))
         self._head = (self._head + 1) % self.F
         self._fill = min(self._fill + 1, self.F)
         self._stamps[self._head] = stamp
@@ -125,6 +140,36 @@ class SlidingWindow:
         self._compact()
         self._newest = FrameCheck(True, ids, u, v, sigma, stamp, counts)
         return self._newest
+
+    def _find(self, ids):
+        """(found, column) of each id among the used columns (column meaningless where not found)."""
+        if not self._col_ids.size:
+            return np.zeros(ids.shape, bool), np.zeros(ids.shape, np.intp)
+        pos = np.minimum(np.searchsorted(self._col_ids, ids, sorter=self._order), self._col_ids.size - 1)
+        cols = self._order[pos]
+        return self._col_ids[cols] == ids, cols
+
+    def ids_restarted(self, ids, u, v):
+        """Whether this (cleaned) frame's ids look handed out anew by a restarted tracker."""
+        if ids.size < RESTART_MIN_POINTS:
+            return False
+        found, cols = self._find(ids)
+        reused = ~found & (ids <= self._max_id)
+        c = cols[found]
+        rows = self._chronological()
+        hist = self._data[rows][:, c]                        # (fill, n_found, 2), oldest first
+        seen = np.isfinite(hist[:, :, 0])
+        back = np.argmax(seen[::-1], axis=0)                 # frames since last seen, minus one
+        last = hist[self._fill - 1 - back, np.arange(c.size)]
+        step = np.hypot(u[found] - last[:, 0], v[found] - last[:, 1])
+        scale = 0.0
+        if self._fill >= 2:
+            both = seen[-1] & seen[-2]
+            if both.any():
+                scale = float(np.median(np.hypot(*(hist[-1, both] - hist[-2, both]).T)))
+        jumped = step > max(RESTART_JUMP_PX, RESTART_JUMP_FACTOR * scale) * (back + 1)
+        suspicious = np.count_nonzero(reused) + np.count_nonzero(jumped)
+        return suspicious >= max(RESTART_MIN_POINTS, RESTART_FRACTION * ids.size)
 
     def _columns_for(self, ids):
         """Column of each id, adding columns (and capacity) for ids not seen yet."""

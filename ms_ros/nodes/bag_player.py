@@ -270,6 +270,9 @@ class BagPlayer(Node):
         self._settle(DIRECT_ACK, int(stamp_ns))
 
     def _settle(self, topic, stamp):
+        # Real-time playback waits for nobody: answers are then only latency records.
+        if topic not in self._acks:
+            return
         # The pipeline is first in, first out: an answer for a stamp settles every older frame.
         self._acks[topic] = max(self._acks[topic], stamp)
         if topic in self._main_acks:

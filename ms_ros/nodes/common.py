@@ -124,12 +124,12 @@ class ProblemLog:
         self._logger = logger
         self.counts = collections.Counter()
 
-    def report(self, kind, message, n=1, level='warning'):
+    def report(self, kind, message, n=1, level='warning', note='dropped'):
         first = self.counts[kind] == 0
         self.counts[kind] += n
         if first:
             getattr(self._logger, level)(
-                f'{message} (dropped; further "{kind}" problems are only counted in /diagnostics)')
+                f'{message} ({note}; further "{kind}" problems are only counted in /diagnostics)')
 
 
 class DropOldestQueue:

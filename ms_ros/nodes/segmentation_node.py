@@ -190,6 +190,8 @@ class SegmentationNode(Node):
                 try:
                     self.process(*item)
                 except Exception as exc:    # a bug must not kill the worker silently; keep serving
+                    if not self.context.ok():
+                        return              # shut down (e.g. SIGTERM) while publishing: not an error
                     self.problems.report('internal_error', f'segmentation failed: {type(exc).__name__}: {exc}',
                                          level='error')
                 self.frames_done += 1
@@ -205,10 +207,14 @@ class SegmentationNode(Node):
                            ('duplicate_id', 'features with a repeated id'),
                            ('duplicate_stamp', 'a /features message repeating the previous stamp'),
                            ('empty', 'a /features message with no valid feature'),
-                           ('reset', 'time jumped backwards; window restarted')):
+                           ('reset', 'time jumped backwards'),
+                           ('id_restart', 'feature ids started again (a restarted tracker)')):
             n = after[kind] - before[kind]
+            if kind == 'reset':      # an id restart resets the window too; it has its own line
+                n -= after['id_restart'] - before['id_restart']
             if n:
-                self.problems.report(kind, what, n)
+                restart = kind in ('reset', 'id_restart')
+                self.problems.report(kind, what, n, note='window restarted' if restart else 'dropped')
         if result is None:
             return
         header = make_header(result.stamp, frame_id)
@@ -279,6 +285,7 @@ class SegmentationNode(Node):
             'dropped_nonfinite_points': dropped['nonfinite'],
             'dropped_duplicate_id_points': dropped['duplicate_id'],
             'window_resets': dropped['reset'],
+            'window_resets_id_restart': dropped['id_restart'],
             'segmenter_errors': errors,
             'internal_errors': self.problems.counts['internal_error'],
         }

@@ -75,9 +75,12 @@ class TrackerNode(Node):
         self.tracker = KLTTracker(**{k: p[k] for k in _KLT_PARAMS})
         add_validation(self, PARAMS, self._reconfigure)
         self.problems = ProblemLog(self.get_logger())
+        # Not drops: the frame is used, but every track starts again (logged once per kind).
+        self.restarts = ProblemLog(self.get_logger())
         self.meter = RateLatency()
         self.frames = 0
         self._last_stamp_ns = None
+        self._last_shape = None
 
         topic = p['image_topic']
         self.compressed = bool(p['compressed']) or topic.rstrip('/').endswith('/compressed')
@@ -144,7 +147,15 @@ class TrackerNode(Node):
         if self._last_stamp_ns is not None and stamp < self._last_stamp_ns:
             # Time jumped back (bag loop, replay restart): old tracks mean nothing now.
             self.tracker.reset()
+            self.restarts.report('time_jump', 'image stamp went backwards', level='info',
+                                 note='tracks restarted')
+        if self._last_shape is not None and gray.shape != self._last_shape:
+            # KLTTracker restarts by itself on a new size; say so once.
+            self.restarts.report('size_change', f'image size changed from {self._last_shape[1]}x'
+                                 f'{self._last_shape[0]} to {gray.shape[1]}x{gray.shape[0]}',
+                                 level='info', note='tracks restarted')
         self._last_stamp_ns = stamp
+        self._last_shape = gray.shape
         feats = self.tracker.step(gray)
         self.features_pub.publish(features_to_cloud(feats, header))
         if self.debug_pub is not None:
@@ -166,6 +177,7 @@ class TrackerNode(Node):
         values.update({'frames': self.frames, 'features': self.tracker.n_features,
                        'dropped_input': n_dropped})
         values.update({f'dropped_{k}': v for k, v in sorted(self.problems.counts.items())})
+        values.update({f'restarts_{k}': v for k, v in sorted(self.restarts.counts.items())})
         if n_dropped:
             return 1, f'{n_dropped} images dropped (see dropped_*)', values
         return 0, 'tracking', values

@@ -1,0 +1,162 @@
+"""Per-object rotations chained across sliding windows, so that poses of different frames compare.
+
+Each window's factorization (Costeira & Kanade 1998, section 2.2) fixes the rotations of an
+object only up to a gauge R_f -> R_f G (recover_shape_and_motion takes R_0 = I at the window
+start) and, for an affine camera, up to the depth mirror R_f -> D R_f D, D = diag(1, 1, -1).
+Consecutive windows overlap in all but one frame, so the gauge of the new window is the
+rotation that carries its rotations onto the ones already published in the overlap:
+
+    R_pub(newest) = R_w(newest) R_w(f_ref)^T R_pub(f_ref)
+
+with f_ref the oldest overlap frame (anchor='oldest'), or the least-squares gauge over every
+overlap frame (anchor='all', orthogonal Procrustes, the default: it averages the per-frame
+errors of the window instead of trusting one frame), or over every frame with weights falling
+linearly from the oldest (anchor='decay'). The mirror of each window is the one whose
+predicted rotations agree best with the published ones in the overlap. A new object starts at
+R_w(newest): its rotation relative to its pose at the start of its first window.
+"""
+import numpy as np
+
+from ms_ros.core.shape_motion import _MIRROR, _nearest_rotation, recover_shape_and_motion
+
+CAMERA_MODELS = ('orthographic', 'weak-perspective')
+ANCHORS = ('oldest', 'all', 'decay')
+# Trackers report their localisation std (KLT ~0.1 px); below this the noise model of the rank
+# test (section 9) would call every object rank 3, including flat ones.
+SIGMA_FLOOR = 0.1
+# A point whose reprojection error exceeds this many times the median (and 3 sigma) is taken for
+# a mislabelled feature and the object is refitted without it.
+OUTLIER_FACTOR = 4.0
+
+
+def window_sigma(sigma, floor=SIGMA_FLOOR):
+    """Per-feature pixel std (P,) for an object's window: gaps take the median, all floored.
+
+    Per feature, not one median: the noise energy of section 9 sums sigma_p^2, and trackers
+    report a spread of them.
+    """
+    s = np.asarray(sigma, dtype=float).ravel() if sigma is not None else np.zeros(0)
+    known = np.isfinite(s)
+    fill = float(np.median(s[known])) if known.any() else 1.0
+    return np.maximum(np.where(known, s, fill), float(floor))
+
+
+def rotation_gauge(R_w, R_pub, anchor='oldest'):
+    """G with R_w(f) G ~ R_pub(f) over the overlap (R_w, R_pub: (n, 3, 3), oldest first), per anchor."""
+    if anchor == 'oldest':
+        return R_w[0].T @ R_pub[0]
+    n = R_w.shape[0]
+    w = np.ones(n) if anchor == 'all' else np.linspace(1.0, 1.0 / n, n)
+    # argmin_G sum_f w_f ||R_w(f) G - R_pub(f)||_F^2 over rotations: Procrustes on sum w R_w^T R_pub.
+    return _nearest_rotation(np.einsum('f,fji,fjk->ik', w, R_w, R_pub)[None])[0]
+
+
+def _refit_without_outliers(X, motion, camera, sigma):
+    """The motion refitted without points whose reprojection error marks them as mislabelled."""
+    complete = np.isfinite(X).all(axis=(0, 2))
+    if complete.sum() < 8:
+        return motion
+    centroid = motion.translations[:, :2] * motion.scales[:, None]
+    proj = (motion.scales[:, None, None] * np.einsum('fij,jp->fpi', motion.rotations[:, :2], motion.shape)
+            + centroid[:, None, :])
+    err = np.sqrt(np.mean(np.sum((proj - X) ** 2, axis=2), axis=0))     # (P,) rms, NaN if partial
+    e = err[complete]
+    bad = complete & (err > np.maximum(OUTLIER_FACTOR * np.median(e), 3.0 * sigma))
+    if not bad.any() or (complete & ~bad).sum() < 6:
+        return motion
+    sig = sigma[~bad] if np.ndim(sigma) else sigma
+    return recover_shape_and_motion(X[:, ~bad], camera=camera, sigma=sig)
+
+
+def window_motion(X_obj, camera='weak-perspective', sigma=1.0):
+    """(rotations (F, 3, 3) or None if undetermined, (u, v, relative depth) (F, 3)) of one window.
+
+    Section 2.2 with the noise model of section 9 at pixel std sigma; a plane (section 8) is
+    solved orthographically under weak perspective too (a near-constant scale over a window).
+    """
+    if camera not in CAMERA_MODELS:
+        raise ValueError(f'camera_model must be one of {CAMERA_MODELS}, got {camera!r}')
+    X = np.asarray(X_obj, dtype=float)
+    motion = recover_shape_and_motion(X, camera=camera, sigma=sigma)
+    used = camera
+    if motion.degenerate == 'planar' and camera == 'weak-perspective':
+        motion, used = recover_shape_and_motion(X, camera='orthographic', sigma=sigma), 'orthographic'
+    if motion.degenerate == 'general':
+        motion = _refit_without_outliers(X, motion, used, sigma)
+    n_complete = int(np.isfinite(X).all(axis=(0, 2)).sum())
+    determined = X.shape[0] >= 3 and n_complete >= 4 and (
+        motion.degenerate == 'general' or (motion.degenerate == 'planar' and used == 'orthographic'))
+    rotations = np.asarray(motion.rotations, float) if determined else None
+    # Published position: the image centroid (u, v) and the depth relative to the window's
+    # mean depth, 1 / s_f (1 under orthography), the only depth an affine camera tells.
+    scales = np.asarray(motion.scales, float)
+    translations = np.column_stack([motion.translations[:, :2] * scales[:, None], 1.0 / scales])
+    return rotations, translations
+
+
+class RotationChains:
+    """Published rotation history of every stable object id, and the chaining of new windows.
+
+    update(obj, stamps, R_w) -> the rotation to publish at stamps[-1]; history is kept for the
+    last `history` stamps of each object.
+    """
+
+    def __init__(self, history=30, anchor='all'):
+        if anchor not in ANCHORS:
+            raise ValueError(f'anchor must be one of {ANCHORS}, got {anchor!r}')
+        self.history = int(history)
+        self.anchor = anchor
+        self._chains = {}            # object id -> {stamp: R (3, 3)}, insertion = time order
+
+    def reset(self):
+        self._chains.clear()
+
+    def __contains__(self, obj):
+        return int(obj) in self._chains
+
+    def published(self, obj):
+        """(stamps (n,), rotations (n, 3, 3)) published for obj, oldest first."""
+        chain = self._chains.get(int(obj), {})
+        if not chain:
+            return np.zeros(0, np.int64), np.zeros((0, 3, 3))
+        return np.fromiter(chain, np.int64, len(chain)), np.stack(list(chain.values()))
+
+    def update(self, obj, stamps, R_w):
+        """Rotation of obj at stamps[-1] in the object's chained gauge; R_w None = undetermined.
+
+        An undetermined window (a translating object, a line) holds the last published rotation:
+        over a window the rank test calls translational, the object did not turn.
+        """
+        obj = int(obj)
+        stamps = np.asarray(stamps, np.int64)
+        chain = self._chains.setdefault(obj, {})
+        newest = int(stamps[-1])
+        if R_w is None:
+            R = next(reversed(chain.values())) if chain else np.eye(3)
+        else:
+            R_w = np.asarray(R_w, float)
+            pub_stamps = np.fromiter(chain, np.int64, len(chain)) if chain else np.zeros(0, np.int64)
+            common, in_win, in_pub = np.intersect1d(stamps[:-1], pub_stamps, return_indices=True)
+            if common.size == 0:
+                R = R_w[-1]
+            else:
+                R_pub = np.stack(list(chain.values()))[in_pub]
+                Rw = R_w[in_win]
+                best = None
+                for mirror in (False, True):
+                    Rm = _MIRROR @ Rw @ _MIRROR if mirror else Rw
+                    G = rotation_gauge(Rm, R_pub, self.anchor)
+                    cost = float(np.sum((Rm @ G - R_pub) ** 2))
+                    if best is None or cost < best[0]:
+                        newest_R = _MIRROR @ R_w[-1] @ _MIRROR if mirror else R_w[-1]
+                        best = (cost, newest_R @ G)
+                R = _nearest_rotation(best[1][None])[0]
+        chain[newest] = R
+        while len(chain) > self.history:
+            del chain[next(iter(chain))]
+        return R
+
+    def prune(self, oldest_stamp):
+        """Forget objects whose newest published stamp is older than oldest_stamp."""
+        for obj in [o for o, c in self._chains.items() if not c or next(reversed(c)) < oldest_stamp]:
+            del self._chains[obj]

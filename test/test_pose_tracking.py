@@ -1,0 +1,128 @@
+"""Rotation chaining across windows (gauge and depth mirror) and the per-window motion it chains."""
+import numpy as np
+import pytest
+import threadpoolctl
+from scipy.spatial.transform import Rotation
+
+from ms_ros.core.pose_tracking import RotationChains, window_motion, window_sigma
+from ms_ros.core.replay_scoring import rotation_angle_deg
+
+threadpoolctl.threadpool_limits(1)
+D = np.diag([1.0, 1.0, -1.0])
+
+
+def true_rotations(n, seed=0):
+    """Smooth rotations with out-of-plane turns: R(f) = Exp(w f + a sin(f / 7)) R0."""
+    rng = np.random.default_rng(seed)
+    w, a = rng.normal(scale=0.02, size=3), rng.normal(scale=0.3, size=3)
+    R0 = Rotation.random(random_state=seed).as_matrix()
+    f = np.arange(n)[:, None]
+    return Rotation.from_rotvec(w * f + a * np.sin(f / 7.0)).as_matrix() @ R0
+
+
+def relative(R, lag):
+    return R[lag:] @ np.swapaxes(R[:-lag], -1, -2)
+
+
+def chain_windows(R, chains, F=30, obj=3, mirror_every=None, seed=0):
+    """Feed windows of exact relative rotations (gauge R_w(0) = I, a random mirror each)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for f in range(len(R)):
+        lo = max(0, f - F + 1)
+        Rw = R[lo:f + 1] @ R[lo].T
+        if mirror_every is not None and rng.random() < 0.5:
+            Rw = D @ Rw @ D
+        out.append(chains.update(obj, 1000 + np.arange(lo, f + 1), Rw))
+    return np.stack(out)
+
+
+@pytest.mark.parametrize('anchor', ['oldest', 'all', 'decay'])
+def test_chained_rotations_compare_across_windows_despite_gauge_and_mirror(anchor):
+    R = true_rotations(90)
+    pub = chain_windows(R, RotationChains(history=30, anchor=anchor), mirror_every=1)
+    # Relative rotations over the whole window length, and over the whole run, are exact up to
+    # one depth mirror for the whole sequence (the affine camera's ambiguity).
+    for lag in (30, 89):
+        err = rotation_angle_deg(np.swapaxes(relative(pub, lag), -1, -2) @ relative(R, lag))
+        mir = rotation_angle_deg(np.swapaxes(D @ relative(pub, lag) @ D, -1, -2) @ relative(R, lag))
+        assert min(err.max(), mir.max()) < 1e-6, (err.max(), mir.max())
+    # The true motion is far from the identity, so the mirror choice mattered.
+    assert rotation_angle_deg(relative(R, 30)).min() > 5
+    # The first rotation is the object's pose when first seen: the identity.
+    np.testing.assert_allclose(pub[0], np.eye(3), atol=1e-12)
+
+
+def test_without_mirror_choice_the_chain_would_break():
+    R = true_rotations(60, seed=1)
+    chains = RotationChains(history=30)
+    pub = chain_windows(R, chains, mirror_every=1, seed=2)
+    # A chain that ignored the mirror would mix both branches; ours agrees with one of them.
+    err = rotation_angle_deg(np.swapaxes(relative(pub, 30), -1, -2) @ relative(R, 30))
+    mir = rotation_angle_deg(np.swapaxes(D @ relative(pub, 30) @ D, -1, -2) @ relative(R, 30))
+    assert (err.max() < 1e-6) != (mir.max() < 1e-6)
+
+
+def test_undetermined_window_holds_the_last_rotation_and_history_is_bounded():
+    chains = RotationChains(history=5)
+    assert np.array_equal(chains.update(1, [10], None), np.eye(3))   # new and undetermined
+    R1 = Rotation.from_rotvec([0.1, 0.2, 0.0]).as_matrix()
+    Rw = np.stack([np.eye(3), R1])
+    got = chains.update(1, [10, 11], Rw)
+    np.testing.assert_allclose(got, R1, atol=1e-12)                  # chained onto frame 10 = I
+    np.testing.assert_allclose(chains.update(1, [11, 12], None), R1, atol=1e-12)
+    for s in range(13, 20):
+        chains.update(1, [s], None)
+    stamps, rotations = chains.published(1)
+    assert stamps.tolist() == [15, 16, 17, 18, 19] and rotations.shape == (5, 3, 3)
+    chains.prune(20)
+    assert 1 not in chains
+    with pytest.raises(ValueError, match='anchor'):
+        RotationChains(anchor='newest')
+
+
+def test_window_sigma_fills_gaps_and_floors():
+    s = window_sigma(np.array([0.01, np.nan, 0.5, 0.3]))
+    np.testing.assert_allclose(s, [0.1, 0.3, 0.5, 0.3])
+    np.testing.assert_allclose(window_sigma(np.full(2, np.nan)), [1.0, 1.0])
+
+
+def project(R, P, t, scale=200.0, noise=0.0, seed=0):
+    """Scaled orthographic images (F, N, 2) of points P (N, 3) under rotations R (F, 3, 3)."""
+    rng = np.random.default_rng(seed)
+    cam = np.einsum('fij,nj->fni', R, P) + t[:, None, :]
+    return 320 + scale * cam[..., :2] + rng.normal(scale=noise, size=cam[..., :2].shape)
+
+
+def test_window_motion_recovers_rotation_with_tracker_sigma_and_rejects_outliers():
+    rng = np.random.default_rng(3)
+    R = true_rotations(30, seed=3)
+    P = rng.uniform(-0.5, 0.5, (60, 3))
+    t = np.cumsum(rng.normal(scale=0.005, size=(30, 3)), axis=0)
+    X = project(R, P, t, noise=0.1)
+    truth = R[-1] @ R[0].T
+    # The tracker's sigma (0.1 px): with the old default sigma = 1 px the rank test would have
+    # called this box translational; the outliers (features of another body) must not spoil it.
+    other = project(true_rotations(30, seed=9), rng.uniform(-0.2, 0.2, (5, 3)), t * 0, noise=0.1)
+    Rw, tr = window_motion(np.concatenate([X, other], axis=1), 'weak-perspective', np.full(65, 0.1))
+    err = rotation_angle_deg(Rw[-1].T @ truth)
+    mir = rotation_angle_deg((D @ Rw[-1] @ D).T @ truth)
+    assert min(err, mir) < 1.0, (err, mir)
+    assert tr.shape == (30, 3) and np.all(np.isfinite(tr))
+    # A translating box: no rotation to tell.
+    still = project(np.tile(R[:1], (30, 1, 1)), P, t, noise=0.1)
+    assert window_motion(still, 'weak-perspective', np.full(60, 0.1))[0] is None
+    with pytest.raises(ValueError, match='camera_model'):
+        window_motion(X, 'pinhole')
+
+
+def test_window_motion_solves_a_plane_under_weak_perspective_as_orthographic():
+    rng = np.random.default_rng(4)
+    R = true_rotations(30, seed=4)
+    P = np.column_stack([rng.uniform(-0.5, 0.5, (50, 2)), np.zeros(50)])
+    X = project(R, P, np.zeros((30, 3)), noise=0.05)
+    Rw, _ = window_motion(X, 'weak-perspective', np.full(50, 0.05))
+    assert Rw is not None
+    truth = R[-1] @ R[0].T
+    err = min(rotation_angle_deg(Rw[-1].T @ truth), rotation_angle_deg((D @ Rw[-1] @ D).T @ truth))
+    assert err < 3.0, err
