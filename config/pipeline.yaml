@@ -30,6 +30,7 @@ segmentation_node:
     min_overlap: 3
     id_memory: 30
     compute_poses: true
+    camera_model: weak-perspective   # or orthographic: the affine camera of the poses
     background_fit: process
 tracker_node:
   ros__parameters: {}

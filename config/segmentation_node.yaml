@@ -32,4 +32,5 @@ segmentation_node:
     min_overlap: 3
     id_memory: 30
     compute_poses: true
+    camera_model: weak-perspective   # or orthographic: the affine camera of the poses
     background_fit: process               # process | thread | off: where the batch fit runs

@@ -74,6 +74,8 @@ PARAMS = (
     Param('min_overlap', 3, 'shared features for an object to keep its id', range=(1, 100000)),
     Param('id_memory', 30, 'segmentations an object id is remembered while out of sight', range=(0, 100000)),
     Param('compute_poses', True, 'estimate per-object rotation and translation'),
+    Param('camera_model', 'weak-perspective', 'affine camera model of the per-object poses',
+          choices=('orthographic', 'weak-perspective')),
     Param('background_fit', 'process', 'where the batch segmenter runs while frames are labelled from the last '
           'model: process (no shared GIL), thread, or off (in line, every run_every frames)',
           choices=('process', 'thread', 'off')),
@@ -84,7 +86,7 @@ PARAMS = (
 # Parameters that rebuild the OnlineSegmenter when changed at runtime.
 _SEGMENTER_KEYS = ('method', 'segmenter_params', 'window_frames', 'run_every', 'min_frames', 'min_track_frames',
                    'coverage', 'n_objects', 'min_assign_frames', 'assign_threshold', 'spatial_neighbours',
-                   'min_overlap', 'id_memory', 'compute_poses', 'background_fit')
+                   'min_overlap', 'id_memory', 'compute_poses', 'camera_model', 'background_fit')
 
 
 def make_online_segmenter(values):
@@ -97,7 +99,8 @@ def make_online_segmenter(values):
         n_objects=values['n_objects'] or None, min_assign_frames=values['min_assign_frames'],
         assign_threshold=values['assign_threshold'], spatial_neighbours=values['spatial_neighbours'],
         min_overlap=values['min_overlap'], id_memory=values['id_memory'],
-        compute_poses=values['compute_poses'], background=values['background_fit'])
+        compute_poses=values['compute_poses'], camera_model=values['camera_model'],
+        background=values['background_fit'])
 
 
 class SegmentationNode(Node):
