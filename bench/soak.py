@@ -12,6 +12,7 @@ descriptors, OS and Python threads, the segmenter's queue and drop counters; at 
 line (start/end/max RSS, fds, threads, labels per loop, latency percentiles).
 """
 import argparse
+import array
 import json
 import os
 import sys
@@ -118,7 +119,9 @@ def main(argv=None):
     segmenter = SegmentationNode(context=ctx)
     probe = Node('soak_probe', context=ctx)
     image_pub = probe.create_publisher(cls, '/camera/image_raw', qos_profile('reliable', 5))
-    sent, latencies, per_loop = {}, [], {}
+    # 4 bytes a latency: a list of Python floats would itself grow ~40 kB a minute, the size
+    # of what this soak looks for.
+    sent, latencies, per_loop = {}, array.array('f'), {}
     state = {'loop': 0, 'k': 0, 'labels': 0}
 
     def on_labels(msg):
@@ -190,7 +193,7 @@ def main(argv=None):
         ctx.try_shutdown()
     first, last = samples[0], samples[-1]
     loops = [per_loop.get(i, 0) for i in range(state['loop'])]   # complete loops only
-    lat = np.asarray(latencies) if latencies else np.full(1, np.nan)
+    lat = np.asarray(latencies, dtype=float) if len(latencies) else np.full(1, np.nan)
     summary = {
         'minutes': args.minutes, 'bag': args.bag, 'loops': state['loop'], 'continuous': args.continuous,
         'frames_sent': state['loop'] * len(frames) + state['k'], 'labels': state['labels'],

@@ -161,8 +161,7 @@ def test_tracker_stamps_backwards_and_duplicate_bursts(tracker_rig):
     assert [stamp_to_ns(m.header.stamp) for m in rig.features] == stamps   # every input stamp, in order
     clouds = [cloud_to_features(m) for m in rig.features]
     for k in (5, 10):                      # after the jump back: fresh ids, never reused
-        assert clouds[k]['id'].min() > clouds[k - 1]['id'].max() - 1 or \
-            np.intersect1d(clouds[k - 1]['id'], clouds[k]['id']).size == 0
+        assert clouds[k]['id'].min() > clouds[k - 1]['id'].max()
     # The repeated frame is the same image: its tracks go on unchanged.
     np.testing.assert_array_equal(clouds[-1]['id'], clouds[-2]['id'])
     np.testing.assert_allclose(clouds[-1]['u'], clouds[-2]['u'], atol=0.05)
@@ -314,7 +313,7 @@ def test_segmenter_ten_thousand_features_in_one_message(seg_rig):
         rig.send_frame(scene, f)
     assert rig.wait_labels(scene.stamps[19])
     # The burst frame is answered for all its points; the stream goes on correctly after it.
-    assert rig.wait_labels(big_stamp) and rig.labels[big_stamp].size == n + 0 * scene.ids[9].size
+    assert rig.wait_labels(big_stamp) and rig.labels[big_stamp].size == n
     assert all(scene.stamps[f] in rig.labels for f in range(10, 20))
     assert _error(scene, 19, rig.labels[scene.stamps[19]]) < 0.05
     assert rig.node.problems.counts['internal_error'] == 0

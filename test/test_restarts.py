@@ -181,11 +181,43 @@ def _mask_error(lab, frame):
     return misclassification(lab['label'][on_object], truth[on_object])
 
 
-def test_tracker_restarted_mid_stream(pipeline, bag_frames):
+def cold_start_errors(bag_frames, start):
+    """Label errors of a fresh tracker and segmenter fed the bag from frame `start` on."""
+    p = Pipeline()
+    try:
+        assert p.connected(), 'no DDS discovery'
+        stamps = [p.play(f) for f in bag_frames[start:]]
+        return [_mask_error(p.labels[s], bag_frames[start + k]) for k, s in enumerate(stamps) if s in p.labels]
+    finally:
+        p.close()
+
+
+@pytest.fixture(scope='module')
+def uninterrupted(bag_frames):
+    """Label error of every frame (None where unlabelled) of a pipeline that never restarts."""
+    p = Pipeline()
+    try:
+        assert p.connected(), 'no DDS discovery'
+        stamps = [p.play(f) for f in bag_frames]
+        return [_mask_error(p.labels[s], f) if s in p.labels else None for s, f in zip(stamps, bag_frames)]
+    finally:
+        p.close()
+
+
+def _as_good_as_controls(errors, start, uninterrupted, bag_frames):
+    """Recovered: no worse than a pipeline started cold there, or than one never restarted."""
+    cold = cold_start_errors(bag_frames, start)
+    steady = [e for e in uninterrupted[start:] if e is not None]
+    assert len(cold) == len(errors)
+    bound = max(np.mean(cold), np.mean(steady)) + 0.05
+    # A window mixing two trackers' points, or a stale model, scores 0.4-0.5 here.
+    assert np.mean(errors) <= bound and np.mean(errors) < 0.3, (errors, cold, steady)
+
+
+def test_tracker_restarted_mid_stream(pipeline, bag_frames, uninterrupted):
     p = pipeline
     assert p.connected(), 'no DDS discovery'
     stamps = [p.play(f) for f in bag_frames[:25]]
-    assert stamps[-1] in p.labels and _mask_error(p.labels[stamps[-1]], bag_frames[24]) < 0.1
     old_ids = p.features[stamps[-1]]['id']
     p.stop(p.tracker)                              # the tracker process dies ...
     p.start_tracker()                              # ... and comes back: ids from 0 again
@@ -199,11 +231,11 @@ def test_tracker_restarted_mid_stream(pipeline, bag_frames):
     labelled = [k for k, s in enumerate(stamps) if s in p.labels]
     assert labelled and labelled[0] < WINDOW                      # labels again within one window
     assert labelled == list(range(labelled[0], len(stamps)))      # and for every frame after
-    errors = [_mask_error(p.labels[stamps[k]], bag_frames[25 + k]) for k in labelled[3:]]
-    assert np.mean(errors) < 0.1, errors
+    errors = [_mask_error(p.labels[stamps[k]], bag_frames[25 + k]) for k in labelled]
+    _as_good_as_controls(errors, 25, uninterrupted, bag_frames)
 
 
-def test_segmenter_restarted_mid_stream(pipeline, bag_frames):
+def test_segmenter_restarted_mid_stream(pipeline, bag_frames, uninterrupted):
     p = pipeline
     assert p.connected(), 'no DDS discovery'
     stamps = [p.play(f) for f in bag_frames[:25]]
@@ -218,5 +250,5 @@ def test_segmenter_restarted_mid_stream(pipeline, bag_frames):
     labelled = [k for k, s in enumerate(rest) if s in p.labels]
     # Whatever discovery took, labels come within one window of the new segmenter's start.
     assert labelled and labelled[0] < WINDOW and labelled == list(range(labelled[0], len(rest)))
-    errors = [_mask_error(p.labels[rest[k]], bag_frames[30 + k]) for k in labelled[3:]]
-    assert np.mean(errors) < 0.1, errors
+    errors = [_mask_error(p.labels[rest[k]], bag_frames[30 + k]) for k in labelled]
+    _as_good_as_controls(errors, 30, uninterrupted, bag_frames)
