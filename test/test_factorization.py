@@ -160,3 +160,15 @@ def test_hopkins_sequence(hopkins_dir):
     s = d['s'].ravel()
     seg = CosteiraKanadeSegmenter(n_objects=2).fit(X)
     assert misclassification(seg.labels_, s) < 0.15   # measured 0.065
+
+
+def test_features_that_come_and_go_are_completed_then_factorized():
+    from ms_ros.core.missing import drop_runs
+    X, truth = paper_scene(seed=4, F=40)
+    # 10 % of observations lost in runs already leaves only 5 % of trajectories complete;
+    # at 30 % the completed W is too rough for the greedy sort (about 30 % error, measured).
+    X = drop_runs(X, 0.1, np.random.default_rng(1))
+    assert np.isfinite(X).all(axis=(0, 2)).mean() < 0.5      # most trajectories have gaps
+    seg = make_segmenter('factorization', n_objects=3).fit(X)
+    assert (seg.labels_ >= 0).all()
+    assert misclassification(seg.labels_, truth) < 0.1

@@ -9,7 +9,8 @@ import numpy as np
 from ms_ros.core.block_detection import BLOCK_RANKS, boundary_check, detect_blocks
 from ms_ros.core.greedy_sort import energy_profile, greedy_sort
 from ms_ros.core.rank import noise_energy, rank_from_singular_values
-from ms_ros.core.trajectories import measurement_matrix, observed_mask
+from ms_ros.core.missing import complete_low_rank
+from ms_ros.core.trajectories import measurement_matrix, observed_mask, trajectories_from_W
 
 
 class CosteiraKanadeSegmenter:
@@ -24,16 +25,19 @@ class CosteiraKanadeSegmenter:
     rank: fix the rank of W instead of estimating it (section 5, step 2).
     alpha: width, in sorted columns, of the band around each block limit that the
         boundary check re-examines (fig. 7); None = a quarter of the smaller adjacent block.
+    min_complete_fraction: below this fraction of fully observed trajectories, W is first
+        completed by a low-rank fit (an extension: the paper assumes complete data).
     """
 
     def __init__(self, n_objects=None, sigma=1.0, T=0.9, rank=None, alpha=None,
-                 block_ranks=BLOCK_RANKS):
+                 block_ranks=BLOCK_RANKS, min_complete_fraction=0.5):
         self.n_objects = n_objects
         self.sigma = sigma
         self.T = T
         self.rank = rank
         self.alpha = alpha
         self.block_ranks = block_ranks
+        self.min_complete_fraction = min_complete_fraction
 
     def fit(self, X, sigma=None):
         """Segment trajectories X (F, N, 2); sigma an optional (N,) per-feature pixel std."""
@@ -48,11 +52,16 @@ class CosteiraKanadeSegmenter:
             raise ValueError(f'sigma must be a scalar or have shape ({N},), got {np.shape(sigma)}')
         observed = observed_mask(X)
         complete = observed.all(axis=0)
-        idx = np.flatnonzero(complete)
         labels = np.full(N, -1, dtype=int)
         n_min = self.n_objects or 1
+        if complete.sum() < self.min_complete_fraction * N:
+            # Beyond the paper, which needs complete data: features that come and go leave
+            # few complete columns, so complete W first (rank-4n fit on the observed entries).
+            X, observed, complete = self._completed(X, observed, n_min)
+        idx = np.flatnonzero(complete)
         if idx.size < min(self.block_ranks) * n_min:
-            raise ValueError(f'only {idx.size} fully observed trajectories: too few to factorize')
+            raise ValueError(f'only {idx.size} trajectories observed in 2 frames or more: '
+                             'too few to factorize')
 
         W = measurement_matrix(X[:, idx])
         _, s, Vt = np.linalg.svd(W, full_matrices=False)
@@ -91,6 +100,18 @@ class CosteiraKanadeSegmenter:
     def sorted_Q_(self):
         """Q* = Q with rows and columns in greedy-sort order (figs. 11b, 13b)."""
         return self.Q_[np.ix_(self.order_, self.order_)]
+
+    def _completed(self, X, observed, n_min):
+        """X with the gaps of every trajectory seen in >= 2 frames filled by low-rank completion."""
+        usable = observed.sum(axis=0) >= 2
+        W = measurement_matrix(np.where(observed[:, :, None], X, np.nan)[:, usable])
+        rows = np.concatenate([observed[:, usable]] * 2, axis=0)
+        rank = max(self.block_ranks) * (self.n_objects or max(1, min(W.shape) // 8))
+        filled = complete_low_rank(np.nan_to_num(W), rows, rank)
+        X = X.copy()
+        X[:, usable] = trajectories_from_W(filled)
+        complete = usable.copy()
+        return X, np.repeat(complete[None], X.shape[0], axis=0), complete
 
     def _rank(self, s, sigma, F, complete):
         """Rank of W by eq. 86, kept where blocks of rank 2-4 can add up to it."""
