@@ -116,9 +116,13 @@ def bench_hopkins(directory, repeats, with_baselines):
             from sklearn.cluster import SpectralClustering
 
             def sklearn_spectral(X, n):
+                import warnings
                 feats = measurement_matrix(X).T
-                return SpectralClustering(n_clusters=n, affinity='nearest_neighbors',
-                                          random_state=0).fit_predict(feats)
+                with warnings.catch_warnings():
+                    # A disconnected kNN graph is this baseline's known weakness, not news.
+                    warnings.simplefilter('ignore', UserWarning)
+                    return SpectralClustering(n_clusters=n, affinity='nearest_neighbors',
+                                              random_state=0).fit_predict(feats)
             contenders['sklearn-spectral'] = sklearn_spectral
         except ImportError as err:
             _log(f'  (no scikit-learn baseline: {err})')
@@ -144,7 +148,7 @@ def bench_hopkins(directory, repeats, with_baselines):
                          'median_seconds': float(np.median(r['seconds'])),
                          'median_cpu_seconds': float(np.median(r['cpu'])),
                          'sequences': len(r['errors'])}
-    for name in summary:
+    for name in list(summary):
         if name != 'sim':
             # Ratios on the same sequences: time per sequence against sim, errors side by side.
             summary[f'speedup_sim_vs_{name}'] = (summary[name]['median_seconds']
@@ -286,44 +290,96 @@ def main(argv=None):
             methods.append(m)
         except (ImportError, AttributeError, ValueError) as err:
             _log(f'skip method {m}: {err}')
-    if 'scaling' not in skip:
-        _log('segmentation time per window')
-        results['scaling'] = bench_scaling(methods, args.repeats, args.quick)
-        results['growth'] = {m: {'N_exponent': growth_exponent(r['vs_N']),
-                                 'F_exponent': growth_exponent(r['vs_F'])}
-                             for m, r in results['scaling'].items()}
-        png = pathlib.Path(args.out).with_name('time_vs_N.png')
-        png.parent.mkdir(parents=True, exist_ok=True)
-        plot_scaling(results['scaling'], png)
-        results['plot'] = str(png)
-    if 'hopkins' not in skip:
-        if os.path.isdir(args.hopkins):
-            _log('Hopkins155 dev: sim against baselines')
-            results['hopkins'] = bench_hopkins(args.hopkins, args.repeats, with_baselines=True)
-        else:
-            _log(f'skip hopkins: {args.hopkins} not found')
-    if 'tracker' not in skip:
-        try:
-            results['tracker'] = bench_tracker(args.repeats)
-        except ImportError as err:
-            _log(f'skip tracker: {err}')
-    if 'online' not in skip:
-        _log('OnlineSegmenter per-frame latency')
-        results['online'] = bench_online(args.repeats)
-    if 'replay' not in skip:
-        bag = args.bag or _default_bag()
-        if bag:
-            _log(f'end-to-end replay of {bag}')
-            results['replay'] = bench_replay(bag, [] if args.bag else _all_bags())
-        else:
-            _log('skip replay: no bundled bag')
+    out = pathlib.Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
 
-    pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    with open(args.out, 'w') as fh:
+    def section(name, fn):
+        """Run one section; a failure is recorded, never fatal; the JSON is rewritten after each."""
+        if name in skip:
+            return
+        try:
+            value = fn()
+        except Exception as err:      # one broken section must not lose the others' numbers
+            import traceback
+            traceback.print_exc()
+            value = {'error': f'{type(err).__name__}: {err}'}
+        if value is not None:
+            results[name] = value
+        with open(out, 'w') as fh:
+            json.dump(results, fh, indent=2, default=str)
+
+    def scaling():
+        _log('segmentation time per window')
+        rows = bench_scaling(methods, args.repeats, args.quick)
+        results['growth'] = {m: {'N_exponent': growth_exponent(r['vs_N']),
+                                 'F_exponent': growth_exponent(r['vs_F'])} for m, r in rows.items()}
+        png = out.with_name('time_vs_N.png')
+        plot_scaling(rows, png)
+        results['plot'] = str(png)
+        return rows
+
+    def hopkins():
+        if not os.path.isdir(args.hopkins):
+            _log(f'skip hopkins: {args.hopkins} not found')
+            return None
+        _log('Hopkins155 dev: sim against baselines')
+        return bench_hopkins(args.hopkins, args.repeats, with_baselines=True)
+
+    def online():
+        _log('OnlineSegmenter per-frame latency')
+        return bench_online(args.repeats)
+
+    def replay():
+        bag = args.bag or _default_bag()
+        if not bag:
+            _log('skip replay: no bundled bag')
+            return None
+        _log(f'end-to-end replay of {bag}')
+        return bench_replay(bag, [] if args.bag else _all_bags())
+
+    section('scaling', scaling)
+    section('hopkins', hopkins)
+    section('tracker', lambda: bench_tracker(args.repeats))
+    section('online', online)
+    section('replay', replay)
+    results['targets'] = targets(results)
+    with open(out, 'w') as fh:
         json.dump(results, fh, indent=2, default=str)
     print_table(results)
     print(f'\nwrote {args.out}')
     return 0
+
+
+def targets(r):
+    """The issue's targets, each as {'value', 'limit', 'pass'} (missing sections: absent)."""
+    t = {}
+
+    def put(name, value, limit, at_most=True):
+        if value is not None:
+            t[name] = {'value': value, 'limit': limit,
+                       'pass': bool(value <= limit if at_most else value >= limit)}
+    h = r.get('hopkins', {})
+    if 'sim' in h:
+        put('sim ms per Hopkins sequence (median)', h['sim']['median_seconds'] * 1e3, 10.0)
+    if 'ssc-admm' in h:
+        put('sim speed-up over SSC-ADMM', h['speedup_sim_vs_ssc-admm'], 10.0, at_most=False)
+        put('sim error minus SSC-ADMM error [%]',
+            100 * (h['sim']['mean_error'] - h['ssc-admm']['mean_error']), 0.0)
+    sim = r.get('scaling', {}).get('sim', {}).get('vs_N', {})
+    if 2000 in sim:
+        put('sim ms at N=2000, F=30', sim[2000]['seconds'] * 1e3, 100.0)
+    if 300 in sim:
+        put('sim ms at N=300, F=30 (synthetic, n given)', sim[300]['seconds'] * 1e3, 10.0)
+    trk = r.get('tracker', {})
+    if 300 in trk:
+        put('tracker frames/s, 640x480, 300 features', trk[300]['fps'], 60.0, at_most=False)
+    rep = r.get('replay', {})
+    lat = (rep.get('rate1') or {}).get('latency_ms') or {}
+    put('replay --rate 1 p99 latency image -> labels [ms]', lat.get('p99'), 33.0)
+    for k, v in rep.items():
+        if k.startswith('rate0') and 'fps' in v:
+            put(f'replay --rate 0 frames/s ({k[6:]}, start-up incl.)', v['fps'], 30.0, at_most=False)
+    return t
 
 
 def _all_bags():
@@ -369,6 +425,10 @@ def print_table(r):
             fit = '-' if v['fit_ms_median'] is None else f'{v["fit_ms_median"]:.1f}'
             print(f'  background={mode:18s} p50 {v["frame_ms_p50"]:.1f} ms  p99 {v["frame_ms_p99"]:.1f} ms  '
                   f'fit median {fit} ms over {v["fits"]} fits')
+    if r.get('targets'):
+        print('\ntargets (issue 7)')
+        for name, v in r['targets'].items():
+            print(f'  {"PASS" if v["pass"] else "FAIL"}  {name}: {v["value"]:.1f} (limit {v["limit"]:g})')
     if 'replay' in r:
         print('\nms-replay')
         for k, v in r['replay'].items():

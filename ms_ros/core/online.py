@@ -77,9 +77,50 @@ def _fit(factory, params, Xs, sigma, warm=None):
     try:
         seg = factory(**params)
         seg.fit(Xs, sigma=sigma, **(warm or {}))
-        return np.asarray(seg.labels_, np.int64), getattr(seg, 'rank_', None), time.perf_counter() - t0
+        return (np.asarray(seg.labels_, np.int64), getattr(seg, 'rank_', None),
+                time.perf_counter() - t0, _order_candidates(seg, Xs, sigma))
     except (ValueError, ArithmeticError, np.linalg.LinAlgError, RuntimeError) as exc:
         return exc
+
+
+def _order_candidates(seg, Xs, sigma=None):
+    """{k: (labels (N,), mean squared subspace distance, silhouette, (k,) per-group distances)}.
+
+    One entry per object count the fit tried, and 'noise': the squared distance the tracker's
+    sigma alone gives a trajectory of the window (2T sigma^2, median sigma; 0 if unknown).
+
+    Only from a segmenter that estimated n and exposes candidates_ and residuals_ (sim); None
+    otherwise. The online layer chooses the model order from these over successive windows.
+    """
+    cands = getattr(seg, 'candidates_', None)
+    rss = getattr(seg, 'residuals_', None)
+    if not cands or not rss:
+        return None
+    N = Xs.shape[1]
+    W = np.concatenate([Xs[..., 0], Xs[..., 1]], axis=0)          # 2T x N, eq. 1
+    complete = np.isfinite(W).all()
+    out = {}
+    for k, cand in cands.items():
+        labels = np.asarray(cand[1], np.int64)
+        if k in rss and labels.shape == (N,) and np.isfinite(cand[0]):
+            out[int(k)] = (labels, float(rss[k]), float(cand[0]),
+                           _group_residuals(W, labels, k) if complete else None)
+    if not out:
+        return None
+    out['noise'] = 0.0 if sigma is None else float(2 * Xs.shape[0] * np.median(sigma) ** 2)
+    return out
+
+
+def _group_residuals(W, labels, k):
+    """(k,) mean squared distance of each group's trajectories to the group's own 3-D affine subspace."""
+    out = np.full(k, np.inf)
+    for g in range(k):
+        Wg = W[:, labels == g]
+        if Wg.shape[1] < _MIN_MEMBERS:
+            continue
+        s = np.linalg.svd(Wg - Wg.mean(axis=1, keepdims=True), compute_uv=False)
+        out[g] = float(np.sum(s[3:] ** 2) / Wg.shape[1])
+    return out
 
 
 def _fit_by_name(method, params, Xs, sigma, warm=None):
@@ -178,7 +219,9 @@ class OnlineSegmenter:
                  coverage=0.8, segmenter_params=None, n_objects=None, min_assign_frames=3,
                  assign_threshold=4.0, noise_floor=0.5, min_overlap=3, id_memory=30,
                  spatial_neighbours=5, compute_poses=True, background=False, segmenter_factory=None,
-                 camera_model='weak-perspective', warm_start=True):
+                 camera_model='weak-perspective', warm_start=True, order_gain=3.0,
+                 order_persistence=5, order_min_fraction=0.03, order_silhouette_drop=0.5,
+                 order_coherence=2.0, order_noise_floor=0.3):
         if int(min_frames) < 2 or int(min_frames) > int(F):
             raise ValueError(f'min_frames must lie in [2, F={F}], got {min_frames}')
         if int(min_track_frames) < 2 or int(min_track_frames) > int(F):
@@ -216,6 +259,13 @@ class OnlineSegmenter:
         self._factory = segmenter_factory or (lambda **p: make_segmenter(self.method, **p))
         self._injected_factory = segmenter_factory is not None
         self.warm_start = bool(warm_start)
+        # Model order over time (n estimated only): see _window_order and _consistent_order.
+        self.order_gain = float(order_gain)
+        self.order_persistence = int(order_persistence)
+        self.order_min_fraction = float(order_min_fraction)
+        self.order_silhouette_drop = float(order_silhouette_drop)
+        self.order_coherence = float(order_coherence)
+        self.order_noise_floor = float(order_noise_floor)
         self.window = SlidingWindow(self.F)
         self.associator = ObjectAssociator(min_overlap=min_overlap, memory=id_memory)
         self.segmenter_errors = 0
@@ -231,6 +281,8 @@ class OnlineSegmenter:
         self._generation = getattr(self, '_generation', -1) + 1
         self._rank = None
         self._segment_seconds = 0.0
+        self._order = None                         # object count kept across fits (None = none yet)
+        self._order_vote = (None, 0)               # (proposed count, successive fits proposing it)
         if hasattr(self, 'pose_chains'):
             self.pose_chains.reset()
 
@@ -355,11 +407,97 @@ class OnlineSegmenter:
             self.segmenter_errors += 1
             self.last_error = f'{type(outcome).__name__}: {outcome}'
             return False
-        labels, self._rank, self._segment_seconds = outcome
+        labels, self._rank, self._segment_seconds = outcome[:3]
+        if len(outcome) > 3 and outcome[3] and self.n_objects is None:
+            labels = self._consistent_order(labels, outcome[3], ids_sel, T)
         self._member_ids = ids_sel
         self._member_obj = self.associator.update(ids_sel, labels)
         self._fit_frames = T
         return True
+
+    def _window_order(self, orders, N, T):
+        """(object count this window supports, whether the evidence is strong).
+
+        Going from k to k+1 objects must lower the total squared distance to the subspaces by
+        more than `order_gain` times what one more affine subspace (4 x 2T parameters) fitted
+        to noise alone would, the noise taken from the best fit, and leave no group smaller
+        than an object (mean + 3 directions) or a much worse silhouette. The tau rule of the
+        batch segmenter compares mean residuals only, which noise dominates in short windows.
+        """
+        # The noise of the best fit, but not below order_noise_floor pixels: splitting a body
+        # lowers the affine model's own error too, which dominates with sub-pixel tracks.
+        orders.pop('noise', None)
+        floor = max(min(o[1] for o in orders.values()), 2 * T * self.order_noise_floor ** 2)
+        min_group = self._min_group(N)
+        gains = {}                             # k -> gain of k + 1 objects over k (0: not valid)
+        raw = {}                               # the same without the size and silhouette checks
+        for k in sorted(orders):
+            if k + 1 not in orders:
+                continue
+            labels, rss, sil, groups = orders[k + 1]
+            sizes = np.bincount(labels[labels >= 0], minlength=k + 1)
+            valid = sizes.min() >= min_group and sil >= orders[k][2] - self.order_silhouette_drop
+            if groups is not None:
+                # A rigid object fits its own subspace at the noise level; a group of broken
+                # tracks (occlusion edges, drifting corners) does not, however much it gains.
+                valid = valid and groups.max() <= self.order_coherence * floor
+            raw[k] = N * (orders[k][1] - rss) / (4.0 * max(floor, 1e-12))
+            gains[k] = raw[k] if valid else 0.0
+        k, strong = min(orders), False
+        # The first model has no history to confirm it: it asks for more evidence.
+        bar = self.order_gain * (1.5 if self._order is None else 1.0)
+        while gains.get(k, 0.0) >= bar:
+            strong = gains[k] >= 4.0 * self.order_gain
+            k += 1
+        return k, strong, gains, raw
+
+    def _min_group(self, N):
+        """Fewest features a group needs to count as an object in the model-order decision."""
+        return max(2 * _MIN_MEMBERS, int(np.ceil(self.order_min_fraction * N)))
+
+    def _objects_in_view(self, feature_ids):
+        """Objects of the last model that still have an object's worth of these features."""
+        prev = self._member_labels(feature_ids)
+        counts = np.bincount(prev[prev >= 0]) if (prev >= 0).any() else np.zeros(0, np.int64)
+        return int(np.count_nonzero(counts >= _MIN_MEMBERS))
+
+    def _consistent_order(self, labels, orders, feature_ids, T):
+        """Labels of the object count kept over time (hysteresis on the per-window model order).
+
+        A change of the number of objects is adopted when successive fits keep asking for it
+        (order_persistence runs; twice as many to drop an object, which stays while its
+        features are in view) or at once when the evidence is strong, so that one short or
+        noisy window does not merge or split objects.
+        """
+        orders = dict(orders)
+        N = labels.size
+        n_fit = int(np.unique(labels[labels >= 0]).size)
+        k_w, strong, gains, raw = (n_fit, False, {}, {}) if n_fit <= 1 else self._window_order(orders, N, T)
+        if self._order is not None and k_w < self._order:
+            in_view = self._objects_in_view(feature_ids)
+            if in_view < self._order:
+                # An object left the view: fewer objects at once (but never below the window's).
+                k_w, strong = max(k_w, in_view), True
+            elif all(raw.get(k, 0.0) >= self.order_gain for k in range(k_w, self._order)):
+                # Every object is still in view (a leaving one with few features left) and
+                # still explains its features better than merging it: keep them all.
+                k_w = self._order
+        if self._order is not None and k_w > self._order + 1:
+            # One object at a time: each added object has to earn its own persistence.
+            k_w, strong = self._order + 1, gains.get(self._order, 0.0) >= 4.0 * self.order_gain
+        if self._order is None or k_w == self._order:
+            self._order, self._order_vote = k_w, (None, 0)
+        else:
+            prop, count = self._order_vote
+            count = count + 1 if prop == k_w else 1
+            need = self.order_persistence * (1 if k_w > self._order else 2)
+            gone = self._order not in orders   # the kept count cannot be fitted any more
+            if count >= need or strong or gone:
+                self._order, count = k_w, 0
+            self._order_vote = (k_w, count)
+        if self._order == n_fit or self._order not in orders:
+            return labels
+        return orders[self._order][0]
 
     def _collect(self, wait=False):
         """Adopt the background fit if it has finished (or once it finishes, with wait)."""

@@ -95,8 +95,9 @@ def normalized_top_eigenvectors(A, k, v0=None):
     """(eigenvalues (k,), eigenvectors (N, k)) of M = D^-1/2 A D^-1/2 without forming M.
 
     Lanczos needs only products with M, diag(s) A diag(s) x, so A's buffer is used as it is
-    (also in float32: half the memory traffic). The start vector is D^1/2 1, M's top
-    eigenvector (Ng, Jordan & Weiss 2001), unless v0 is given.
+    (also in float32: half the memory traffic). D^1/2 1 is M's top eigenvector, eigenvalue 1
+    (Ng, Jordan & Weiss 2001), so only the next k - 1 are computed, unless v0 is given (then
+    ARPACK starts from it on M itself).
     """
     N = A.shape[0]
     k = min(k, N)
@@ -111,10 +112,24 @@ def normalized_top_eigenvectors(A, k, v0=None):
         X = X.reshape(N, -1)
         return (A @ (X * inv).astype(dtype, copy=False)).astype(float, copy=False) * inv
     v1 = sqrt_d / np.linalg.norm(sqrt_d)
-    op = scipy.sparse.linalg.LinearOperator((N, N), matvec=matmat, matmat=matmat, dtype=float)
     try:
-        w, U = scipy.sparse.linalg.eigsh(op, k=k, which='LA', tol=1e-5, ncv=min(N, max(2 * k + 1, 20)),
-                                         v0=v1 if v0 is None else v0)
+        if v0 is None:
+            if k == 1:
+                return np.ones(1), v1[:, None]
+            # Deflated by the known top pair (1, v1): ARPACK looks for k - 1 vectors of
+            # M - v1 v1^T, about 10 % fewer products than for k of M (and no restart from v1,
+            # which, being invariant, ends a Krylov sequence at once).
+            def deflated(X):
+                Y = matmat(X)
+                return Y - v1[:, None] * (v1 @ Y)[None, :]
+            op = scipy.sparse.linalg.LinearOperator((N, N), matvec=deflated, matmat=deflated, dtype=float)
+            x0 = np.random.default_rng(N).standard_normal(N)
+            w, U = scipy.sparse.linalg.eigsh(op, k=k - 1, which='LA', tol=1e-5, v0=x0 - v1 * (v1 @ x0),
+                                             ncv=min(N, max(2 * k - 1, 20)))
+            order = np.argsort(w)[::-1]
+            return np.concatenate([[1.0], w[order]]), np.column_stack([v1, U[:, order]])
+        op = scipy.sparse.linalg.LinearOperator((N, N), matvec=matmat, matmat=matmat, dtype=float)
+        w, U = scipy.sparse.linalg.eigsh(op, k=k, which='LA', tol=1e-5, ncv=min(N, max(2 * k + 1, 20)), v0=v0)
         order = np.argsort(w)[::-1]
         return w[order], U[:, order]
     except scipy.sparse.linalg.ArpackError:
