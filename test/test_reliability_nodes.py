@@ -319,6 +319,30 @@ def test_segmenter_ten_thousand_features_in_one_message(seg_rig):
     assert rig.node.problems.counts['internal_error'] == 0
 
 
+def test_segmenter_sustained_oversize_frames_are_capped_not_lost(seg_rig):
+    """Frame after frame of 10,000 features: the segmenter takes max_features, labels the rest -1."""
+    rig = seg_rig()
+    cap = rig.node.get_parameter('max_features').value
+    rng = np.random.default_rng(1)
+    n = 10_000
+    ids = np.arange(n, dtype=np.uint32)
+    base = rng.uniform(0, 640, (n, 2))
+    t0 = time.monotonic()
+    stamps = []
+    for f in range(12):
+        uv = base + f * np.array([1.0, 0.5])
+        stamps.append(10**9 + f * 33_333_333)
+        rig.send(features_to_cloud(make_features(ids, uv, np.full(n, 0.5)), make_header(stamps[-1], 'camera')))
+    assert time.monotonic() - t0 < 60.0
+    assert rig.wait_labels(stamps[-1])
+    lab = rig.labels[stamps[-1]]
+    assert lab.size == n                                        # nothing lost
+    assert set(lab['id'][lab['label'] == -1].tolist()) >= set(range(cap, n))   # the excess is -1
+    assert rig.node.problems.counts['too_many_features'] == 12
+    assert rig.log.count('max_features') == 1                   # logged once
+    assert rig.node.problems.counts['internal_error'] == 0
+
+
 def test_segmenter_diagnostics_report_every_kind(seg_rig):
     rig = seg_rig()
     scene = make_scene(**SCENE)

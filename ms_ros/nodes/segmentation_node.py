@@ -53,6 +53,8 @@ PARAMS = (
     Param('features_queue_depth', 10, 'keep-last depth of the feature subscription', range=(1, 1000),
           read_only=True),
     Param('image_qos', 'sensor_data', 'QoS of the image subscription', choices=QOS_CHOICES, read_only=True),
+    Param('max_features', 3000, 'features per frame the segmenter takes; beyond, the longest-lived are kept',
+          range=(10, 1000000), read_only=True),
     Param('queue_size', 30, 'frames waiting for the segmenter; the oldest is dropped beyond this',
           range=(1, 1000), read_only=True),
     Param('blas_threads', 1, 'BLAS threads (small matrices: 1 is fastest)', range=(1, 64), read_only=True),
@@ -120,6 +122,7 @@ class SegmentationNode(Node):
         self.problems = ProblemLog(self.get_logger())
         self.meter = RateLatency()
         self.queue = DropOldestQueue(p['queue_size'])
+        self._max_features = p['max_features']
         self._images = {}                        # stamp ns -> Image, the last few frames
         self._images_lock = threading.Lock()
         self._last_stats = {}
@@ -176,7 +179,17 @@ class SegmentationNode(Node):
         if arr.size == 0:
             self.problems.report('empty', 'empty /features message')
             return
-        self.queue.put((stamp_to_ns(msg.header.stamp), msg.header.frame_id, arr, received))
+        if arr.size > self._max_features:
+            # Ids grow and are never reused, so the lowest ids are the longest-lived tracks:
+            # keeping them keeps the window's trajectories and bounds the segmenter's cost.
+            self.problems.report('too_many_features', f'/features message with {arr.size} features, '
+                                 f'more than max_features={self._max_features}',
+                                 note='kept the longest-lived')
+            order = np.argsort(arr['id'], kind='stable')
+            arr, excess = arr[order[:self._max_features]], arr[order[self._max_features:]]
+        else:
+            excess = None
+        self.queue.put((stamp_to_ns(msg.header.stamp), msg.header.frame_id, arr, received, excess))
 
     def on_image(self, msg):
         """Keep the last images by stamp until the labels of their frame are ready."""
@@ -199,8 +212,11 @@ class SegmentationNode(Node):
                                          level='error')
                 self.frames_done += 1
 
-    def process(self, stamp, frame_id, arr, received):
-        """Segment one frame and publish labels, poses, markers (and the debug image)."""
+    def process(self, stamp, frame_id, arr, received, excess=None):
+        """Segment one frame and publish labels, poses, markers (and the debug image).
+
+        excess: features beyond max_features, published with label -1 so none is lost.
+        """
         with self._lock:
             seg = self.segmenter
             before = dict(seg.dropped)
@@ -222,6 +238,9 @@ class SegmentationNode(Node):
             return
         header = make_header(result.stamp, frame_id)
         labels = make_labels(result.ids.astype(np.uint32), np.column_stack([result.u, result.v]), result.labels)
+        if excess is not None and excess.size:
+            labels = np.concatenate([labels, make_labels(
+                excess['id'], np.column_stack([excess['u'], excess['v']]), np.full(excess.size, -1))])
         self.pub_labels.publish(labels_to_cloud(labels, header))
         self.pub_poses.publish(poses_to_msg(result.rotations, result.translations, header))
         points = [np.column_stack([result.u, result.v])[result.labels == k] for k in result.object_ids]
