@@ -15,6 +15,7 @@ segmentation_node:
     features_queue_depth: 10
     image_qos: sensor_data
     queue_size: 30                        # frames waiting for the segmenter; oldest dropped beyond
+    max_features: 3000                    # more per frame: the longest-lived are kept, the rest labelled -1
     blas_threads: 1
     diagnostics_period: 1.0               # s
     # Online segmentation (ms_ros/core/online.py)
