@@ -9,11 +9,12 @@ the pipeline is never overrun and drops nothing. Without ack topics, rate 0
 publishes as fast as it can.
 """
 import importlib
+import sys
 import time
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -22,6 +23,7 @@ from sensor_msgs.msg import CompressedImage, Image, PointCloud2
 
 from msg_conversions.stamps import ns_to_stamp, stamp_to_ns
 from ms_ros.bagio.reader import IMAGE_TYPES, BagError, open_bag
+from ms_ros.nodes.common import run_node
 
 # Deep enough that a reliable subscriber a few frames behind still gets everything.
 PLAYBACK_DEPTH = 100
@@ -285,25 +287,18 @@ class BagPlayer(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
+    def make():
         node = BagPlayer()
         node.on_finished = lambda: node.get_logger().info(
             f'played {node.messages_published} messages, {node.frames} frames')
+        return node
+
+    def spin_until_played(node):
         while rclpy.ok() and not node.done:
             rclpy.spin_once(node, timeout_sec=0.1)
-    except BagError as err:
-        import sys
-        print(f'bag_player: {err}', file=sys.stderr)
-        raise SystemExit(2)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node('bag_player', make, args, spin=spin_until_played,
+                    user_errors=(BagError, ValueError, ParameterException))
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

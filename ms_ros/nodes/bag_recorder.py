@@ -4,12 +4,12 @@ import threading
 
 import rclpy
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ms_ros.bagio.writer import BagWriter, normalise_msgtype
 from ms_ros.nodes.bag_player import message_class
+from ms_ros.nodes.common import run_node
 
 # Deep reliable queues: the recorder must not lose a message while the writer compresses a chunk.
 RECORD_DEPTH = 1000
@@ -146,21 +146,8 @@ class BagRecorder(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = BagRecorder()
-        rclpy.spin(node)
-    except ValueError as err:
-        print(err, file=sys.stderr)
-        raise SystemExit(2)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node('bag_recorder', BagRecorder, args)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -1,12 +1,16 @@
 """Helpers shared by the nodes: declared and validated parameters, QoS from parameters, diagnostics,
 log-once problem counters and the bounded drop-oldest queue of image_pipeline's camera_calibration."""
 import collections
+import sys
 import threading
 import time
 from dataclasses import dataclass
 
+import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
 
@@ -221,3 +225,26 @@ def limit_blas_threads(n=1):
         return False
     threadpoolctl.threadpool_limits(int(n))
     return True
+
+
+def run_node(name, make_node, args=None, spin=None, user_errors=(ValueError, ParameterException)):
+    """The Jazzy main() of every node: init, build, spin until shutdown; exit status.
+
+    A user error while building (a bad parameter file or value, an unreadable bag) is one
+    line on stderr and status 2, never a traceback.
+    """
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = make_node()
+        (spin or rclpy.spin)(node)
+    except user_errors as exc:
+        print(f'{name}: {exc}', file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -13,8 +13,6 @@ import time
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseArray
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import Image, PointCloud2
 from visualization_msgs.msg import MarkerArray
@@ -29,7 +27,7 @@ import ms_ros.core.shape_motion  # noqa: F401  (imported now, not while the firs
 from ms_ros.core.registry import METHODS, segmenter_class
 from ms_ros.nodes.common import (
     QOS_CHOICES, DiagnosticsPublisher, DropOldestQueue, Param, ProblemLog, RateLatency,
-    add_validation, declare_parameters, limit_blas_threads, qos_overrides, qos_profile)
+    add_validation, declare_parameters, limit_blas_threads, qos_overrides, qos_profile, run_node)
 
 
 def _json_object(text):
@@ -331,23 +329,8 @@ class SegmentationNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    try:
-        node = SegmentationNode()
-    except (ValueError, ParameterException) as exc:
-        # A bad parameter file is a user error: one line, exit status 2.
-        print(f'segmentation_node: {exc}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node('segmentation_node', SegmentationNode, args)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

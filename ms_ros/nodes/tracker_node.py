@@ -1,8 +1,8 @@
 """tracker_node: camera images in, one /features PointCloud2 per frame out (KLT, see tracking/klt.py)."""
+import sys
 import time
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
@@ -15,7 +15,7 @@ from msg_conversions.markers import object_colour_bgr8
 from msg_conversions.stamps import stamp_to_ns
 from ms_ros.nodes.common import (
     QOS_CHOICES, DiagnosticsPublisher, Param, ProblemLog, RateLatency, add_validation,
-    declare_parameters, qos_overrides, qos_profile)
+    declare_parameters, qos_overrides, qos_profile, run_node)
 from ms_ros.tracking.klt import KLTTracker
 
 
@@ -184,18 +184,8 @@ class TrackerNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = TrackerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node('tracker_node', TrackerNode, args)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())
