@@ -27,7 +27,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ms_ros.core.association import ObjectAssociator
-from ms_ros.core.pose_tracking import CAMERA_MODELS, RotationChains, window_motion, window_sigma
+from ms_ros.core.pose_tracking import (CAMERA_MODELS, RotationChains, newest_pose, shape_model, window_motion,
+                                      window_sigma)
 from ms_ros.core.registry import make_segmenter
 from ms_ros.core.window import SlidingWindow
 
@@ -220,7 +221,7 @@ class OnlineSegmenter:
                  assign_threshold=4.0, noise_floor=0.5, min_overlap=3, id_memory=30,
                  spatial_neighbours=5, compute_poses=True, background=False, segmenter_factory=None,
                  camera_model='weak-perspective', warm_start=True, order_gain=3.0,
-                 order_persistence=5, order_min_fraction=0.03, order_silhouette_drop=0.5,
+                 order_persistence=5, order_min_fraction=0.03, order_silhouette_drop=0.25,
                  order_coherence=2.0, order_noise_floor=0.3):
         if int(min_frames) < 2 or int(min_frames) > int(F):
             raise ValueError(f'min_frames must lie in [2, F={F}], got {min_frames}')
@@ -246,6 +247,12 @@ class OnlineSegmenter:
         self.camera_model = camera_model
         # Published rotations per object id, to chain each window's gauge onto the last ones.
         self.pose_chains = RotationChains(history=self.F)
+        # Per-frame poses from each object's cached shape (pose_tracking.newest_pose); the window
+        # factorization runs only every pose_refit_every frames per object (at most one object
+        # per frame when due by age), when the model loses its features or stops fitting.
+        self._pose_models = {}
+        self.pose_refit_every = 1
+        self.pose_residual_factor = 2.0
         # background: the batch fit runs in a worker thread ('thread' or True) or process
         # ('process': no GIL shared with the per-frame work) while frames keep being labelled
         # from the last model, so per-frame latency does not carry the fit's cost.
@@ -266,6 +273,7 @@ class OnlineSegmenter:
         self.order_silhouette_drop = float(order_silhouette_drop)
         self.order_coherence = float(order_coherence)
         self.order_noise_floor = float(order_noise_floor)
+        self._frames = 0                           # frames processed (persistence is in frames)
         self.window = SlidingWindow(self.F)
         self.associator = ObjectAssociator(min_overlap=min_overlap, memory=id_memory)
         self.segmenter_errors = 0
@@ -282,9 +290,16 @@ class OnlineSegmenter:
         self._rank = None
         self._segment_seconds = 0.0
         self._order = None                         # object count kept across fits (None = none yet)
-        self._order_vote = (None, 0)               # (proposed count, successive fits proposing it)
+        self._order_vote = (None, 0, 0)            # (proposed count, successive fits, first frame)
+        self._order_since = 0                      # frame of the first model
         if hasattr(self, 'pose_chains'):
             self.pose_chains.reset()
+            self._pose_models.clear()
+
+    @property
+    def model_order(self):
+        """Number of objects kept across fits (None before the first fit, or when n_objects is given)."""
+        return self._order
 
     @property
     def dropped(self):
@@ -301,6 +316,7 @@ class OnlineSegmenter:
     def process(self, ids, u, v, sigma=None, stamp=0):
         """Add one frame; FrameLabels once the window holds min_frames frames, else None."""
         t0 = time.perf_counter()
+        self._frames += 1
         resets = self.window.dropped['reset']
         check = self.window.push(ids, u, v, sigma, stamp)
         if self.window.dropped['reset'] != resets:
@@ -465,14 +481,18 @@ class OnlineSegmenter:
         """Labels of the object count kept over time (hysteresis on the per-window model order).
 
         A change of the number of objects is adopted when successive fits keep asking for it
-        (order_persistence runs; twice as many to drop an object, which stays while its
-        features are in view) or at once when the evidence is strong, so that one short or
-        noisy window does not merge or split objects.
+        (over order_persistence frames or fits; twice as long to drop an object, which stays
+        while its features are in view) or at once when the evidence is strong, so that one
+        short or noisy window does not merge or split objects.
         """
         orders = dict(orders)
         N = labels.size
         n_fit = int(np.unique(labels[labels >= 0]).size)
         k_w, strong, gains, raw = (n_fit, False, {}, {}) if n_fit <= 1 else self._window_order(orders, N, T)
+        if self._order is not None and n_fit > k_w:
+            # The batch segmenter's own choice (subspace silhouette and residual ratio) is
+            # evidence too: an entering object with few tracks gains little residual yet.
+            k_w = n_fit
         if self._order is not None and k_w < self._order:
             in_view = self._objects_in_view(feature_ids)
             if in_view < self._order:
@@ -485,16 +505,22 @@ class OnlineSegmenter:
         if self._order is not None and k_w > self._order + 1:
             # One object at a time: each added object has to earn its own persistence.
             k_w, strong = self._order + 1, gains.get(self._order, 0.0) >= 4.0 * self.order_gain
-        if self._order is None or k_w == self._order:
-            self._order, self._order_vote = k_w, (None, 0)
+        if self._order is None or k_w == self._order or self._frames <= self._order_since + self.order_persistence:
+            # (During the first frames of a model nothing is settled yet: follow the window.)
+            if self._order is None:
+                self._order_since = self._frames
+            self._order, self._order_vote = k_w, (None, 0, 0)
         else:
-            prop, count = self._order_vote
-            count = count + 1 if prop == k_w else 1
+            prop, count, first = self._order_vote
+            count, first = (count + 1, first) if prop == k_w else (1, self._frames)
             need = self.order_persistence * (1 if k_w > self._order else 2)
             gone = self._order not in orders   # the kept count cannot be fitted any more
-            if count >= need or strong or gone:
+            # Persistence in frames, so a slow background fit does not delay the change further
+            # (but always at least two fits agreeing).
+            lasted = count >= need or (count >= 2 and self._frames - first + 1 >= need)
+            if lasted or strong or gone:
                 self._order, count = k_w, 0
-            self._order_vote = (k_w, count)
+            self._order_vote = (k_w, count, first)
         if self._order == n_fit or self._order not in orders:
             return labels
         return orders[self._order][0]
@@ -609,12 +635,33 @@ class OnlineSegmenter:
         stamps = self.window.stamps
         cur_run = np.minimum(run[cols], self.window.fill)
         min_span = min(3, self.window.fill)
+        # One refit due by age per frame, the oldest model first, so that objects take turns.
+        known = [int(o) for o in object_ids if int(o) in self._pose_models] if self.compute_poses else []
+        for o in known:
+            self._pose_models[o].age += 1
+        due_obj = max(known, key=lambda o: self._pose_models[o].age, default=None)
+        if due_obj is not None and self._pose_models[due_obj].age < self.pose_refit_every:
+            due_obj = None
         for k, obj in enumerate(object_ids):
             in_obj = labels == obj
             # Fallback for an object too thin to factorise: its image centroid, at the mean depth.
             translations[k] = [check.u[in_obj].mean(), check.v[in_obj].mean(), 1.0]
             if not self.compute_poses:
                 continue
+            model = self._pose_models.get(int(obj))
+            if model is not None and int(obj) != due_obj:
+                n_obj = int(in_obj.sum())
+                try:
+                    inc = newest_pose(model, check.ids[in_obj], check.u[in_obj], check.v[in_obj], self.camera_model,
+                                      min_points=max(_POSE_MEMBERS, int(np.ceil(0.5 * model.ids.size))))
+                except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+                    inc = None
+                if (inc is not None and inc[3] >= 0.5 * n_obj and np.all(np.isfinite(inc[0]))
+                        and inc[2] <= self.pose_residual_factor * model.residual + model.sigma):
+                    translations[k] = inc[1]
+                    rotations[k] = self.pose_chains.record(int(obj), int(stamps[-1]), inc[0])
+                    continue
+            self._pose_models.pop(int(obj), None)
             runs = np.sort(cur_run[in_obj])[::-1]
             need = max(_POSE_MEMBERS, int(np.ceil(0.5 * runs.size)))
             R_w = None
@@ -622,8 +669,11 @@ class OnlineSegmenter:
                 span = int(runs[need - 1])
                 members = cols[in_obj & (cur_run >= span)]
                 sigma = window_sigma(self.window.sigma[members])
+                motion = None
                 try:
-                    R_w, translations[k] = _pose_at_newest(X[-span:, members], self.camera_model, sigma)
+                    R_w, win_t, motion = window_motion(X[-span:, members], self.camera_model, sigma,
+                                                       return_motion=True)
+                    translations[k] = win_t[-1]
                 except (ValueError, ArithmeticError, np.linalg.LinAlgError):
                     R_w = None
                 if R_w is not None and not np.all(np.isfinite(R_w)):
@@ -634,6 +684,13 @@ class OnlineSegmenter:
             else:
                 win_stamps = stamps[-1:]
             rotations[k] = self.pose_chains.update(int(obj), win_stamps, R_w)
+            if R_w is not None:
+                model = shape_model(self.window.ids[members], motion, rotations[k],
+                                    self.pose_chains.last_window, sigma)
+                if model is not None:
+                    self._pose_models[int(obj)] = model
         if self.compute_poses:
             self.pose_chains.prune(int(stamps[0]))
+            for obj in [o for o in self._pose_models if o not in self.pose_chains]:
+                del self._pose_models[obj]
         return rotations, translations

@@ -15,9 +15,12 @@ linearly from the oldest (anchor='decay'). The mirror of each window is the one 
 predicted rotations agree best with the published ones in the overlap. A new object starts at
 R_w(newest): its rotation relative to its pose at the start of its first window.
 """
+from dataclasses import dataclass
+
 import numpy as np
 
-from ms_ros.core.shape_motion import _MIRROR, _nearest_rotation, recover_shape_and_motion
+from ms_ros.core.shape_motion import (_MIRROR, _nearest_rotation, _register, _solve,
+                                     recover_shape_and_motion)
 
 CAMERA_MODELS = ('orthographic', 'weak-perspective')
 ANCHORS = ('oldest', 'all', 'decay')
@@ -65,22 +68,28 @@ def _refit_without_outliers(X, motion, camera, sigma):
     if not bad.any() or (complete & ~bad).sum() < 6:
         return motion
     sig = sigma[~bad] if np.ndim(sigma) else sigma
-    return recover_shape_and_motion(X[:, ~bad], camera=camera, sigma=sig)
+    refit = recover_shape_and_motion(X[:, ~bad], camera=camera, sigma=sig)
+    # Shape columns for every input point: the rejected ones are NaN (not part of the body).
+    shape = np.full((3, X.shape[1]), np.nan)
+    shape[:, ~bad] = refit.shape
+    refit.shape = shape
+    return refit
 
 
-def window_motion(X_obj, camera='weak-perspective', sigma=1.0):
+def window_motion(X_obj, camera='weak-perspective', sigma=1.0, return_motion=False):
     """(rotations (F, 3, 3) or None if undetermined, (u, v, relative depth) (F, 3)) of one window.
 
     Section 2.2 with the noise model of section 9 at pixel std sigma; a plane (section 8) is
     solved orthographically under weak perspective too (a near-constant scale over a window).
+    return_motion adds the ObjectMotion (its shape NaN for points rejected as outliers).
     """
     if camera not in CAMERA_MODELS:
         raise ValueError(f'camera_model must be one of {CAMERA_MODELS}, got {camera!r}')
     X = np.asarray(X_obj, dtype=float)
-    motion = recover_shape_and_motion(X, camera=camera, sigma=sigma)
-    used = camera
-    if motion.degenerate == 'planar' and camera == 'weak-perspective':
-        motion, used = recover_shape_and_motion(X, camera='orthographic', sigma=sigma), 'orthographic'
+    # One registration and rank test serves both camera models (the rank does not depend on it).
+    reg = _register(X, sigma)
+    used = 'orthographic' if reg.degenerate == 'planar' else camera
+    motion = _solve(reg, used)
     if motion.degenerate == 'general':
         motion = _refit_without_outliers(X, motion, used, sigma)
     n_complete = int(np.isfinite(X).all(axis=(0, 2)).sum())
@@ -91,6 +100,8 @@ def window_motion(X_obj, camera='weak-perspective', sigma=1.0):
     # mean depth, 1 / s_f (1 under orthography), the only depth an affine camera tells.
     scales = np.asarray(motion.scales, float)
     translations = np.column_stack([motion.translations[:, :2] * scales[:, None], 1.0 / scales])
+    if return_motion:
+        return rotations, translations, motion
     return rotations, translations
 
 
@@ -107,6 +118,9 @@ class RotationChains:
         self.history = int(history)
         self.anchor = anchor
         self._chains = {}            # object id -> {stamp: R (3, 3)}, insertion = time order
+        # Of the last update(): (window rotation at the newest frame under the chosen depth
+        # mirror, whether that mirror was D), for carrying the window's shape into the chain gauge.
+        self.last_window = None
 
     def reset(self):
         self._chains.clear()
@@ -131,6 +145,7 @@ class RotationChains:
         stamps = np.asarray(stamps, np.int64)
         chain = self._chains.setdefault(obj, {})
         newest = int(stamps[-1])
+        self.last_window = None
         if R_w is None:
             R = next(reversed(chain.values())) if chain else np.eye(3)
         else:
@@ -139,6 +154,7 @@ class RotationChains:
             common, in_win, in_pub = np.intersect1d(stamps[:-1], pub_stamps, return_indices=True)
             if common.size == 0:
                 R = R_w[-1]
+                self.last_window = (R_w[-1], False)
             else:
                 R_pub = np.stack(list(chain.values()))[in_pub]
                 Rw = R_w[in_win]
@@ -149,9 +165,15 @@ class RotationChains:
                     cost = float(np.sum((Rm @ G - R_pub) ** 2))
                     if best is None or cost < best[0]:
                         newest_R = _MIRROR @ R_w[-1] @ _MIRROR if mirror else R_w[-1]
-                        best = (cost, newest_R @ G)
+                        best = (cost, newest_R @ G, mirror, newest_R)
                 R = _nearest_rotation(best[1][None])[0]
-        chain[newest] = R
+                self.last_window = (best[3], best[2])
+        return self.record(obj, newest, R)
+
+    def record(self, obj, stamp, R):
+        """Publish R for obj at stamp as it is (already in the chain's gauge); returns R."""
+        chain = self._chains.setdefault(int(obj), {})
+        chain[int(stamp)] = R
         while len(chain) > self.history:
             del chain[next(iter(chain))]
         return R
@@ -160,3 +182,89 @@ class RotationChains:
         """Forget objects whose newest published stamp is older than oldest_stamp."""
         for obj in [o for o, c in self._chains.items() if not c or next(reversed(c)) < oldest_stamp]:
             del self._chains[obj]
+
+
+@dataclass
+class ShapeModel:
+    """An object's 3-D points in its chained gauge, for per-frame poses between window fits."""
+
+    ids: np.ndarray          # (P,) ascending feature ids
+    shape: np.ndarray        # (3, P): R_pub(f) @ shape[:, p] + t = point p in camera axes (scaled)
+    residual: float          # rms image error of the window fit, pixels
+    sigma: float = SIGMA_FLOOR  # median tracker std of its features at the fit, pixels
+    age: int = 0             # frames since the window fit
+
+
+def shape_model(ids, motion, R_pub, last_window, sigma=SIGMA_FLOOR):
+    """ShapeModel of the window fit `motion` whose newest rotation the chain published as R_pub.
+
+    The chain publishes R_pub = R_m G for the window rotation R_m under the chosen depth
+    mirror (last_window = RotationChains.last_window of that update, None: nothing chained);
+    the window's shape S_m (mirrored alike) then reads S_pub = R_pub^T R_m S_m in the chain
+    gauge, so that R_pub S_pub reproduces the window's image of the newest frame (eq. 4).
+    """
+    # Only a general (rank-3) body: a plane's per-frame tilt sign (section 8) needs the window.
+    if last_window is None or motion.degenerate != 'general':
+        return None
+    R_m, mirrored = last_window
+    ids = np.asarray(ids, np.int64)
+    keep = np.isfinite(motion.shape).all(axis=0)
+    S = motion.shape[:, keep]
+    S = _MIRROR @ S if mirrored else S
+    order = np.argsort(ids[keep])
+    return ShapeModel(ids[keep][order], (R_pub.T @ R_m @ S)[:, order],
+                      float(motion.residual), float(np.median(sigma)))
+
+
+def newest_pose(model, ids, u, v, camera='weak-perspective', min_points=6):
+    """(R (3, 3), t (u, v, relative depth), rms px, features matched) of the newest frame from a cached shape, or None.
+
+    The per-frame half of the factorization: with the shape S known, the frame's motion rows
+    are the least-squares M_f = W*_f S^+ (eq. 4 solved for M on one frame), over the model's
+    features still in view, then the rotation rows as in eqs. 10-11 (normalised, completed by
+    i x j, projected onto SO(3)). One pass of outlier rejection (OUTLIER_FACTOR) drops
+    features the labelling got wrong.
+    """
+    ids = np.asarray(ids, np.int64)
+    pos = np.searchsorted(model.ids, ids)
+    found = pos < model.ids.size
+    found[found] = model.ids[pos[found]] == ids[found]
+    ic = np.flatnonzero(found)
+    im = pos[ic]
+    if im.size < max(min_points, 4):
+        return None
+    S = model.shape[:, im]
+    x = np.column_stack([np.asarray(u, float)[ic], np.asarray(v, float)[ic]])
+    keep = np.ones(im.size, bool)
+    for attempt in range(2):
+        Sk, xk = S[:, keep], x[keep]
+        S_bar, x_bar = Sk.mean(axis=1, keepdims=True), xk.mean(axis=0)
+        Sc, xc = Sk - S_bar, xk - x_bar
+        R, s = _frame_rotation(Sc, xc)
+        if R is None:
+            return None
+        proj = s * (R[:2] @ (S - S_bar)).T + x_bar
+        err = np.sqrt(np.sum((proj - x) ** 2, axis=1))
+        if attempt == 0:
+            bad = err > max(OUTLIER_FACTOR * np.median(err), 3.0 * model.sigma)
+            if not bad.any() or (~bad).sum() < max(min_points, 4):
+                break
+            keep = ~bad
+    rms = float(np.sqrt(np.mean(err[keep] ** 2) / 2.0))
+    depth = 1.0 if camera == 'orthographic' else 1.0 / s
+    return R, np.array([x_bar[0], x_bar[1], depth]), rms, int(im.size)
+
+
+def _frame_rotation(Sc, xc):
+    """(R, scale) of one frame from centred shape Sc (3, n) and image points xc (n, 2); R None if undetermined."""
+    G = Sc @ Sc.T
+    # A shape gone flat (few points left) leaves the rows undetermined: refit instead.
+    if np.linalg.det(G) <= 1e-12 * np.trace(G) ** 3:
+        return None, 1.0
+    M = np.linalg.solve(G, Sc @ xc).T                           # (2, 3) = s [i; j]
+    ni, nj = np.sqrt(np.sum(M * M, axis=1))
+    if ni < 1e-12 or nj < 1e-12:
+        return None, 1.0
+    i, j = M[0] / ni, M[1] / nj
+    k = [i[1] * j[2] - i[2] * j[1], i[2] * j[0] - i[0] * j[2], i[0] * j[1] - i[1] * j[0]]
+    return _nearest_rotation(np.stack([i, j, k])[None])[0], 0.5 * (ni + nj)

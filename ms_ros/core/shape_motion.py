@@ -22,6 +22,7 @@ multiple of the mean depth, which is all an affine camera tells.
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 
 from ms_ros.core.rank import noise_energy, rank_from_singular_values
 
@@ -84,26 +85,70 @@ def planar_metric_upgrade(M_hat):
     squares (the rank-2 counterpart of eqs. 10-11). Orthographic only: with a free scale
     per frame (weak perspective) these constraints vanish.
     """
-    from scipy.optimize import least_squares
-
     F = M_hat.shape[0] // 2
     A = np.stack([M_hat[:F], M_hat[F:]], axis=1)                     # (F, 2, 2)
-
-    def residual(l):
-        L = np.array([[l[0], l[1]], [l[1], l[2]]])
-        N = A @ L @ np.transpose(A, (0, 2, 1))
-        half_tr = 0.5 * (N[:, 0, 0] + N[:, 1, 1])
-        det = N[:, 0, 0] * N[:, 1, 1] - N[:, 0, 1] ** 2
-        return half_tr + np.sqrt(np.maximum(half_tr ** 2 - det, 0.0)) - 1.0
-
     # det(I - A L A^T) = 1 - tr(A^T A L) + det(A)^2 det(L) = 0 is linear in (L, det L):
     # solve it with det L as a free unknown, then refine on the exact constraint.
     AtA = np.einsum('fij,fik->fjk', A, A)
     G = np.column_stack([AtA[:, 0, 0], 2 * AtA[:, 0, 1], AtA[:, 1, 1], -np.linalg.det(A) ** 2])
     l0 = np.linalg.lstsq(G, np.ones(F), rcond=None)[0][:3]
-    l = least_squares(residual, l0, method='lm').x
+    l = _refine_planar(A, l0)
     w, E = np.linalg.eigh(np.array([[l[0], l[1]], [l[1], l[2]]]))
     return E * np.sqrt(np.clip(w, 0.0, None))
+
+
+def _planar_residual(G, l):
+    """lambda_max(N_f) - 1 (F,) and its Jacobian (F, 3) in l = (L11, L12, L22).
+
+    N_f = A_f L A_f^T is linear in l: its entries p, q, r are G @ l with G = (Gp, Gq, Gr)
+    stacked (3F, 3), and lambda_max = (p + r) / 2 + sqrt(((p - r) / 2)^2 + q^2).
+    """
+    F = G.shape[0] // 3
+    Gp, Gq, Gr = G[:F], G[F:2 * F], G[2 * F:]
+    p, q, r = np.split(G @ l, 3)
+    h = 0.5 * (p - r)
+    disc = np.sqrt(h * h + q * q)
+    J = 0.5 * (Gp + Gr) + (0.5 * h[:, None] * (Gp - Gr) + q[:, None] * Gq) / np.maximum(disc, 1e-300)[:, None]
+    return 0.5 * (p + r) + disc - 1.0, J
+
+
+def _refine_planar(A, l, iterations=50, ftol=1e-8, xtol=1e-8):
+    """Levenberg-Marquardt on lambda_max(A_f L A_f^T) = 1 with the analytic Jacobian.
+
+    Three unknowns: a small loop on closed forms is several times cheaper than
+    scipy.optimize.least_squares with its numerical Jacobian, and reaches the same minimum.
+    """
+    a, b = A[:, 0], A[:, 1]
+    G = np.concatenate([_sym2_rows(a, a), _sym2_rows(a, b), _sym2_rows(b, b)])
+    r, J = _planar_residual(G, l)
+    cost = float(r @ r)
+    mu = 1e-6
+    for _ in range(iterations):
+        H, g = J.T @ J, J.T @ r
+        try:
+            step = -np.linalg.solve(H + mu * np.diag(np.diag(H)), g)
+        except np.linalg.LinAlgError:
+            break
+        l_new = l + step
+        r_new, J_new = _planar_residual(G, l_new)
+        cost_new = float(r_new @ r_new)
+        if np.isfinite(cost_new) and cost_new <= cost:
+            done = (cost - cost_new <= ftol * cost
+                    or np.linalg.norm(step) <= xtol * (xtol + np.linalg.norm(l_new)))
+            l, r, J, cost = l_new, r_new, J_new, cost_new
+            mu = max(mu * 0.1, 1e-12)
+            if done:
+                break
+        else:
+            mu *= 10.0
+            if mu > 1e8:
+                break
+    return l
+
+
+def _sym2_rows(a, b):
+    """Coefficients g with a L b^T = g . (L11, L12, L22) for symmetric 2 x 2 L, rows a, b (F, 2)."""
+    return np.column_stack([a[:, 0] * b[:, 0], a[:, 0] * b[:, 1] + a[:, 1] * b[:, 0], a[:, 1] * b[:, 1]])
 
 
 def _complete_planar_rows(N):
@@ -159,7 +204,86 @@ def _shape_from_motion(R, scales, C):
     """Least-squares 3-D points given the projection rows s_f [i_f; j_f] (eq. 4 with M known)."""
     M = np.concatenate([scales[:, None] * R[:, 0], scales[:, None] * R[:, 1]], axis=0)
     Wr = np.concatenate([C[:, :, 0], C[:, :, 1]], axis=0)
-    return np.linalg.lstsq(M, Wr, rcond=None)[0]
+    # Normal equations: M is 2F x 3 with near-orthogonal columns, so they are well conditioned
+    # and far cheaper than lstsq's SVD over the n right-hand sides.
+    return np.linalg.solve(M.T @ M, M.T @ Wr)
+
+
+def _svd_by_gram(Wr, top=None):
+    """Singular values (descending) and left vectors of Wr from its smaller Gram matrix.
+
+    W* is 2F x n with n often far above 2F: eigh of the 2F x 2F (or n x n) Gram matrix is
+    several times cheaper than an SVD, and squaring costs only eps * s_max^2 of accuracy,
+    far below the noise energy the rank test compares with. With top = r only the r
+    leading pairs are computed, and one last value carries the rest of the energy,
+    sqrt(||W*||_F^2 - sum of the r leading s^2): enough for a rank test capped at r
+    (section 9 needs the tail sums only).
+    """
+    m, n = Wr.shape
+    small = m <= n
+    G = Wr @ Wr.T if small else Wr.T @ Wr
+    k = G.shape[0]
+    if top is not None and k > 2 * top + 2:
+        w, E = scipy.linalg.eigh(G, subset_by_index=[k - top, k - 1], check_finite=False, driver='evr')
+        w, E = w[::-1], E[:, ::-1]
+        rest = max(float(np.trace(G)) - float(np.sum(np.clip(w, 0.0, None))), 0.0)
+        w = np.append(w, rest)
+    else:
+        w, E = np.linalg.eigh(G)
+        w, E = w[::-1], E[:, ::-1]
+    s = np.sqrt(np.clip(w, 0.0, None))
+    if small:
+        return s, E
+    return s, Wr @ E / np.where(s[:E.shape[1]] > 0, s[:E.shape[1]], 1.0)
+
+
+@dataclass
+class _Registered:
+    """The registered measurements of one object and their rank (eqs. 12-14, section 9)."""
+
+    X: np.ndarray
+    observed: np.ndarray
+    complete: np.ndarray
+    centroid: np.ndarray
+    C: np.ndarray
+    rank: int
+    degenerate: str
+    s: np.ndarray = None
+    U: np.ndarray = None
+
+
+def _register(X_obj, sigma=1.0, T=1.0):
+    """Centroid, registered points W* and the noise-model rank of one object's trajectories."""
+    X = np.asarray(X_obj, dtype=float)
+    if X.ndim != 3 or X.shape[2] != 2:
+        raise ValueError(f'trajectories must have shape (F, P, 2), got {X.shape}')
+    F, P, _ = X.shape
+    observed = np.isfinite(X).all(axis=2)
+    complete = observed.all(axis=0)
+    Xc = X[:, complete]
+    n = Xc.shape[1]
+    if n:
+        centroid = Xc.mean(axis=1)                                   # w_bar, eq. 12
+    elif observed.any():
+        counts = np.maximum(observed.sum(axis=1), 1)[:, None]
+        centroid = np.where(observed[..., None], X, 0.0).sum(axis=1) / counts
+        centroid[~observed.any(axis=1)] = np.nanmean(X[observed], axis=0)
+    else:
+        centroid = np.zeros((F, 2))
+    C = Xc - centroid[:, None, :]                                    # registered points
+    reg = _Registered(X, observed, complete, centroid, C, 0, 'translational')
+    if F >= 2 and n >= 2:
+        # n points about their centroid leave n - 1 degrees of freedom per row.
+        sig = np.asarray(sigma, dtype=float)
+        sig = sig[complete] if sig.ndim else sig                     # per-point std (P,)
+        noise = noise_energy(sig, F, n) * (n - 1) / n
+        motion = C - C.mean(axis=0)
+        if np.sum(motion ** 2) > T * noise:
+            Wr = np.concatenate([C[:, :, 0], C[:, :, 1]], axis=0)    # W* (2F x n)
+            reg.s, reg.U = _svd_by_gram(Wr, top=3)
+            reg.rank = rank_from_singular_values(reg.s, noise, T, min_rank=1, max_rank=3)
+            reg.degenerate = {3: 'general', 2: 'planar', 1: 'linear'}[reg.rank]
+    return reg
 
 
 def recover_shape_and_motion(X_obj, camera='orthographic', sigma=1.0, T=1.0):
@@ -172,53 +296,31 @@ def recover_shape_and_motion(X_obj, camera='orthographic', sigma=1.0, T=1.0):
     section 9 with pixel std sigma (scalar or (P,)). Only fully observed points enter the factorization;
     the others get their 3-D position by least squares on their observed frames.
     """
+    if camera not in ('orthographic', 'weak-perspective'):
+        raise ValueError(f"camera must be 'orthographic' or 'weak-perspective', got {camera!r}")
     X = np.asarray(X_obj, dtype=float)
     if X.ndim != 3 or X.shape[2] != 2:
         raise ValueError(f'trajectories must have shape (F, P, 2), got {X.shape}')
-    if camera not in ('orthographic', 'weak-perspective'):
-        raise ValueError(f"camera must be 'orthographic' or 'weak-perspective', got {camera!r}")
+    return _solve(_register(X, sigma, T), camera)
+
+
+def _solve(reg, camera):
+    """ObjectMotion from registered measurements under one camera model (eqs. 5-16, section 8)."""
+    X, observed, complete, centroid, C = reg.X, reg.observed, reg.complete, reg.centroid, reg.C
     F, P, _ = X.shape
-    observed = np.isfinite(X).all(axis=2)
-    complete = observed.all(axis=0)
-    Xc = X[:, complete]
-    n = Xc.shape[1]
+    n = C.shape[1]
+    degenerate = reg.degenerate
     ones = np.ones(F)
-    identity = np.broadcast_to(np.eye(3), (F, 3, 3)).copy()
-    if n:
-        centroid = Xc.mean(axis=1)                                   # w_bar, eq. 12
-    elif observed.any():
-        counts = np.maximum(observed.sum(axis=1), 1)[:, None]
-        centroid = np.where(observed[..., None], X, 0.0).sum(axis=1) / counts
-        centroid[~observed.any(axis=1)] = np.nanmean(X[observed], axis=0)
-    else:
-        centroid = np.zeros((F, 2))
-    C = Xc - centroid[:, None, :]                                    # registered points
-    Wr = np.concatenate([C[:, :, 0], C[:, :, 1]], axis=0)            # W* (2F x n)
-
-    rank, degenerate = 0, 'translational'
-    if F >= 2 and n >= 2:
-        # n points about their centroid leave n - 1 degrees of freedom per row.
-        sig = np.asarray(sigma, dtype=float)
-        sig = sig[complete] if sig.ndim else sig                     # per-point std (P,)
-        noise = noise_energy(sig, F, n) * (n - 1) / n
-        motion = C - C.mean(axis=0)
-        if np.sum(motion ** 2) > T * noise:
-            s = np.linalg.svd(Wr, compute_uv=False)
-            rank = rank_from_singular_values(s, noise, T, min_rank=1, max_rank=3)
-            degenerate = {3: 'general', 2: 'planar', 1: 'linear'}[rank]
-
     scales = ones.copy()
     # A plane's rotations follow from orthographic views only (planar_metric_upgrade).
     plane_solvable = degenerate == 'planar' and camera == 'orthographic' and F >= 3 and n >= 4
     if degenerate == 'general':
-        U, s, _ = np.linalg.svd(Wr, full_matrices=False)
-        M_hat = U[:, :3] * np.sqrt(s[:3])                            # eq. 6
+        M_hat = reg.U[:, :3] * np.sqrt(reg.s[:3])                    # eq. 6
         M = M_hat @ metric_upgrade(M_hat, camera)                    # eqs. 9-11
         R, scales = _rotations_from_rows(M)
         scales = ones.copy() if camera == 'orthographic' else scales / scales.mean()
     elif plane_solvable:
-        U, s, _ = np.linalg.svd(Wr, full_matrices=False)
-        M_hat = U[:, :2] * np.sqrt(s[:2])
+        M_hat = reg.U[:, :2] * np.sqrt(reg.s[:2])
         B = planar_metric_upgrade(M_hat)
         i, j = _complete_planar_rows(np.stack([M_hat[:F] @ B, M_hat[F:] @ B], axis=1))
         R = _continuous_mirrors(_nearest_rotation(np.stack([i, j, np.cross(i, j)], axis=1)))
@@ -230,7 +332,7 @@ def recover_shape_and_motion(X_obj, camera='orthographic', sigma=1.0, T=1.0):
             shape = _MIRROR @ shape
     else:
         # Rotation undetermined (section 8): identity, shape as seen in frame 0.
-        R = identity
+        R = np.broadcast_to(np.eye(3), (F, 3, 3)).copy()
         shape = np.vstack([C[0].T, np.zeros((1, n))]) if F else np.zeros((3, n))
 
     full_shape = np.zeros((3, P))
@@ -243,7 +345,7 @@ def recover_shape_and_motion(X_obj, camera='orthographic', sigma=1.0, T=1.0):
         translations[:, 2] = 1.0 / scales                           # depth / mean depth
     proj = scales[:, None, None] * np.einsum('fij,jp->fpi', R[:, :2], shape)
     residual = float(np.sqrt(np.mean((proj - C) ** 2))) if C.size else 0.0
-    return ObjectMotion(rotations=R, translations=translations, shape=full_shape, rank=rank,
+    return ObjectMotion(rotations=R, translations=translations, shape=full_shape, rank=reg.rank,
                         degenerate=degenerate, scales=scales, residual=residual)
 
 

@@ -1,0 +1,55 @@
+"""OnlineSegmenter frame by frame on synthetic feature scenes (no DDS): accuracy, id switches, model order."""
+import numpy as np
+import pytest
+import threadpoolctl
+
+from ms_ros.core.online import OnlineSegmenter
+from ms_ros.core.replay_scoring import ReplayFrame, score_replay
+from ms_ros.synth.bags import FeatureTracks
+from ms_ros.synth.scenes import build_scene
+
+# Multithreaded BLAS on small matrices is ten times slower on a busy machine.
+threadpoolctl.threadpool_limits(1)
+
+FRAMES = 60
+
+
+def replay(name, seed, frames=FRAMES, **params):
+    """Scores (score_replay) of the ideal tracker's features of a scene fed through OnlineSegmenter.
+
+    The features are those of `ms-synth NAME --features --width 320 --height 240` (same rng).
+    """
+    scene = build_scene(name, seed=seed, width=320, height=240)
+    tracks = FeatureTracks(scene, np.random.default_rng([scene.seed, 0xFEA7]))
+    seg = OnlineSegmenter(background='off', compute_poses=False, **params)
+    out = []
+    for k in range(frames):
+        ids, uv, sigma, labels = tracks.step(k)
+        res = seg.process(np.asarray(ids, np.int64), uv[:, 0], uv[:, 1], sigma, stamp=k + 1)
+        if res is not None:
+            truth = dict(zip(np.asarray(ids).tolist(), np.asarray(labels).tolist()))
+            out.append(ReplayFrame(k + 1, res.labels, np.array([truth[i] for i in res.ids.tolist()])))
+    return score_replay(out), seg
+
+
+@pytest.mark.parametrize('name, seed', [('three-bodies', 3), ('enter-leave', 5)])
+def test_three_objects_found_and_kept(name, seed):
+    # The batch fit alone often settles on two objects here (its residual test is dominated
+    # by noise in short windows); the online model order must find the third and keep it.
+    scores, seg = replay(name, seed)
+    assert scores['misclassification'] <= 0.05, scores['misclassification']
+    assert scores['id_switches'] <= 1
+    assert seg.model_order == 3
+
+
+def test_two_bodies_not_split():
+    scores, seg = replay('two-bodies', 4)
+    assert scores['misclassification'] <= 0.03, scores['misclassification']
+    assert scores['id_switches'] == 0
+    assert seg.model_order == 2
+
+
+def test_given_n_bypasses_order_logic():
+    scores, seg = replay('three-bodies', 3, frames=30, n_objects=3)
+    assert seg.model_order is None
+    assert scores['misclassification'] <= 0.05
