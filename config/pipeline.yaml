@@ -30,6 +30,10 @@ segmentation_node:
     spatial_neighbours: 5
     min_overlap: 3
     id_memory: 30
+    order_gain: 3.0                       # model order: evidence one more object needs (noise units)
+    order_persistence: 5                  # model order: frames a change must persist
+    order_noise_floor: 0.3                # model order: pixel noise assumed at least
+    order_coherence: 2.0                  # model order: worst group residual, noise units
     compute_poses: true
     camera_model: weak-perspective   # or orthographic: the affine camera of the poses
     background_fit: process

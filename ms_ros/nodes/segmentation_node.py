@@ -73,6 +73,13 @@ PARAMS = (
           range=(0, 100)),
     Param('min_overlap', 3, 'shared features for an object to keep its id', range=(1, 100000)),
     Param('id_memory', 30, 'segmentations an object id is remembered while out of sight', range=(0, 100000)),
+    Param('order_gain', 3.0, 'model order: residual cut one more object must give, in units of what '
+          'an extra subspace fitted to noise gives', range=(1.0, 1000.0)),
+    Param('order_persistence', 5, 'model order: frames a change must be supported before it is made',
+          range=(1, 1000)),
+    Param('order_noise_floor', 0.3, 'model order: pixel noise assumed at least', range=(0.01, 100.0)),
+    Param('order_coherence', 2.0, 'model order: worst group residual allowed, in noise units',
+          range=(1.0, 1000.0)),
     Param('compute_poses', True, 'estimate per-object rotation and translation'),
     Param('camera_model', 'weak-perspective', 'affine camera model of the per-object poses',
           choices=('orthographic', 'weak-perspective')),
@@ -86,7 +93,8 @@ PARAMS = (
 # Parameters that rebuild the OnlineSegmenter when changed at runtime.
 _SEGMENTER_KEYS = ('method', 'segmenter_params', 'window_frames', 'run_every', 'min_frames', 'min_track_frames',
                    'coverage', 'n_objects', 'min_assign_frames', 'assign_threshold', 'spatial_neighbours',
-                   'min_overlap', 'id_memory', 'compute_poses', 'camera_model', 'background_fit')
+                   'min_overlap', 'id_memory', 'compute_poses', 'camera_model', 'background_fit',
+                   'order_gain', 'order_persistence', 'order_noise_floor', 'order_coherence')
 
 
 def make_online_segmenter(values):
@@ -99,6 +107,8 @@ def make_online_segmenter(values):
         n_objects=values['n_objects'] or None, min_assign_frames=values['min_assign_frames'],
         assign_threshold=values['assign_threshold'], spatial_neighbours=values['spatial_neighbours'],
         min_overlap=values['min_overlap'], id_memory=values['id_memory'],
+        order_gain=values['order_gain'], order_persistence=values['order_persistence'],
+        order_noise_floor=values['order_noise_floor'], order_coherence=values['order_coherence'],
         compute_poses=values['compute_poses'], camera_model=values['camera_model'],
         background=values['background_fit'])
 
