@@ -4,7 +4,7 @@ import pytest
 import threadpoolctl
 from scipy.spatial.transform import Rotation
 
-from ms_ros.core.pose_tracking import RotationChains, window_motion, window_sigma
+from ms_ros.core.pose_tracking import RotationChains, newest_pose, shape_model, window_motion, window_sigma
 from ms_ros.core.replay_scoring import rotation_angle_deg
 
 threadpoolctl.threadpool_limits(1)
@@ -126,3 +126,60 @@ def test_window_motion_solves_a_plane_under_weak_perspective_as_orthographic():
     truth = R[-1] @ R[0].T
     err = min(rotation_angle_deg(Rw[-1].T @ truth), rotation_angle_deg((D @ Rw[-1] @ D).T @ truth))
     assert err < 3.0, err
+
+
+def test_newest_pose_from_the_cached_shape_continues_the_chain():
+    """Per-frame poses from a window's shape (pose_tracking.newest_pose) match the truth like window fits."""
+    rng = np.random.default_rng(5)
+    R = true_rotations(45, seed=5)
+    P = rng.uniform(-0.5, 0.5, (80, 3))
+    t = np.cumsum(rng.normal(scale=0.005, size=(45, 3)), axis=0)
+    X = project(R, P, t, noise=0.1, seed=5)
+    ids = np.arange(100, 180)
+    chains = RotationChains()
+    Rw, tw, motion = window_motion(X[:30], 'weak-perspective', np.full(80, 0.1), return_motion=True)
+    # Earlier publications in another gauge and the other depth mirror: the model must follow them.
+    G0 = Rotation.random(random_state=1).as_matrix()
+    for f in range(29):
+        chains.record(1, f, D @ Rw[f] @ D @ G0)
+    R_pub = chains.update(1, np.arange(30), Rw)
+    assert chains.last_window[1] and rotation_angle_deg(R_pub.T @ D @ Rw[-1] @ D @ G0) < 1e-6
+    model = shape_model(ids, motion, R_pub, chains.last_window, np.full(80, 0.1))
+    assert model is not None and model.ids.tolist() == ids.tolist()
+    # The model reproduces the window's newest image: R_pub S_pub = the window's own rows.
+    pose = newest_pose(model, ids, X[29, :, 0], X[29, :, 1])
+    assert rotation_angle_deg(pose[0].T @ R_pub) < 0.05 and pose[2] < 0.2 and pose[3] == 80
+    np.testing.assert_allclose(pose[1], tw[-1], atol=1e-3)
+    # Later frames: features shuffled and a third of them lost, five mislabelled ones added.
+    other = project(true_rotations(45, seed=8), rng.uniform(-0.3, 0.3, (5, 3)), t, noise=0.1, seed=6)
+    for f in range(30, 45):
+        keep = rng.permutation(80)[:55]
+        u = np.concatenate([X[f, keep, 0], other[f, :, 0]])
+        v = np.concatenate([X[f, keep, 1], other[f, :, 1]])
+        R_f, t_f, rms, n = newest_pose(model, np.concatenate([ids[keep], ids[:5]]), u, v)
+        assert n == 60 and rms < 0.2                      # the five intruders rejected
+        rel_est, rel_true = R_f @ R_pub.T, R[f] @ R[29].T
+        err = min(rotation_angle_deg(rel_est.T @ rel_true), rotation_angle_deg((D @ rel_est @ D).T @ rel_true))
+        assert err < 0.5, (f, err)
+        assert np.all(np.isfinite(t_f)) and 0.8 < t_f[2] < 1.25
+    # Too few of its features left: no pose (the caller refits the window).
+    assert newest_pose(model, ids[:5], X[44, :5, 0], X[44, :5, 1]) is None
+
+
+def test_shape_model_only_for_general_bodies_and_record_keeps_history_bounded():
+    rng = np.random.default_rng(4)
+    R = true_rotations(30, seed=4)
+    P = np.column_stack([rng.uniform(-0.5, 0.5, (50, 2)), np.zeros(50)])
+    chains = RotationChains(history=3)
+    Rw, _, motion = window_motion(project(R, P, np.zeros((30, 3)), noise=0.05), 'weak-perspective',
+                                  np.full(50, 0.05), return_motion=True)
+    R_pub = chains.update(2, np.arange(30), Rw)
+    assert motion.degenerate == 'planar' and chains.last_window is not None
+    assert shape_model(np.arange(50), motion, R_pub, chains.last_window) is None
+    assert shape_model(np.arange(50), motion, R_pub, None) is None
+    for stamp in range(30, 35):
+        chains.record(2, stamp, np.eye(3))
+    stamps, rots = chains.published(2)
+    assert stamps.tolist() == [32, 33, 34] and np.allclose(rots, np.eye(3))
+    chains.update(2, np.arange(31, 36), None)
+    assert chains.last_window is None

@@ -151,3 +151,42 @@ def test_noise_model_decides_the_degeneracy():
     assert recover_shape_and_motion(X, sigma=np.full(40, 0.1)).degenerate == 'general'
     # Declared noise far above the motion: nothing is distinguishable from a translation.
     assert recover_shape_and_motion(X, sigma=np.full(40, 500.0)).degenerate == 'translational'
+
+
+def test_planar_refinement_reaches_the_least_squares_minimum():
+    """The analytic-Jacobian LM of planar_metric_upgrade lands where scipy's least_squares does."""
+    from scipy.optimize import least_squares
+
+    from ms_ros.core.shape_motion import planar_metric_upgrade
+    for seed in range(4):
+        X, *_ = rigid_body(seed, planar=True, noise=0.05)
+        C = X - X.mean(axis=1, keepdims=True)
+        Wr = np.concatenate([C[:, :, 0], C[:, :, 1]])
+        U, s, _ = np.linalg.svd(Wr, full_matrices=False)
+        M_hat = U[:, :2] * np.sqrt(s[:2])
+        B = planar_metric_upgrade(M_hat)
+        A = np.stack([M_hat[:30], M_hat[30:]], axis=1)
+
+        def residual(l):
+            N = A @ np.array([[l[0], l[1]], [l[1], l[2]]]) @ np.transpose(A, (0, 2, 1))
+            return np.linalg.eigvalsh(N)[:, 1] - 1.0
+        L = B @ B.T
+        ref = least_squares(residual, [L[0, 0], L[0, 1], L[1, 1]], method='lm').x
+        np.testing.assert_allclose([L[0, 0], L[0, 1], L[1, 1]], ref, rtol=1e-6)
+        # The minimum: every frame's largest in-plane singular value near 1.
+        assert np.abs(residual(ref)).max() < 0.02
+
+
+def test_gram_singular_values_match_the_svd():
+    from ms_ros.core.shape_motion import _svd_by_gram
+    rng = np.random.default_rng(0)
+    for shape in ((60, 150), (60, 20)):
+        W = rng.normal(size=(shape[0], 3)) @ rng.normal(size=(3, shape[1])) * 50 + rng.normal(size=shape)
+        U, s, _ = np.linalg.svd(W, full_matrices=False)
+        s_all, U_all = _svd_by_gram(W)
+        np.testing.assert_allclose(s_all, s, rtol=1e-8, atol=1e-6)
+        s_top, U_top = _svd_by_gram(W, top=3)
+        np.testing.assert_allclose(s_top[:3], s[:3], rtol=1e-10)
+        np.testing.assert_allclose(s_top[3] ** 2, np.sum(s[3:] ** 2), rtol=1e-6)   # the tail energy
+        for U_g in (U_all[:, :3], U_top[:, :3]):
+            np.testing.assert_allclose(np.abs(np.sum(U_g * U[:, :3], axis=0)), 1.0, atol=1e-8)

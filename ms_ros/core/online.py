@@ -61,12 +61,6 @@ def _nan_sigma(sigma):
     return np.where(known, sigma, np.median(sigma[known]))
 
 
-def _pose_at_newest(X_obj, camera='weak-perspective', sigma=1.0):
-    """(rotations (F, 3, 3) of the window or None if undetermined, t (3,) at the last frame of X_obj)."""
-    rotations, translations = window_motion(X_obj, camera=camera, sigma=sigma)
-    return rotations, translations[-1]
-
-
 BACKGROUND_MODES = (False, True, None, 'off', 'thread', 'process')
 
 
@@ -247,11 +241,13 @@ class OnlineSegmenter:
         self.camera_model = camera_model
         # Published rotations per object id, to chain each window's gauge onto the last ones.
         self.pose_chains = RotationChains(history=self.F)
-        # Per-frame poses from each object's cached shape (pose_tracking.newest_pose); the window
-        # factorization runs only every pose_refit_every frames per object (at most one object
-        # per frame when due by age), when the model loses its features or stops fitting.
+        # Per-frame poses from each object's cached shape (pose_tracking.newest_pose). The window
+        # factorization of an object runs when its model is pose_refit_every frames old (one such
+        # object per frame, the oldest first: objects take turns), or has lost its features or
+        # stopped fitting. The affine shape of a window drifts under perspective within a few
+        # frames: every 2 frames keeps the 30-frame rotation errors of a refit every frame.
         self._pose_models = {}
-        self.pose_refit_every = 1
+        self.pose_refit_every = 2
         self.pose_residual_factor = 2.0
         # background: the batch fit runs in a worker thread ('thread' or True) or process
         # ('process': no GIL shared with the per-frame work) while frames keep being labelled
@@ -627,7 +623,8 @@ class OnlineSegmenter:
         """Rotation and translation at the newest frame of every object in labels, ascending id.
 
         Per object: shape and motion (C-K section 2.2) of its tracks over the longest span that
-        half of them (at least _POSE_MEMBERS) cover, chained onto its earlier rotations.
+        half of them (at least _POSE_MEMBERS) cover, chained onto its earlier rotations; between
+        those window fits, the newest frame's motion from the cached shape (eq. 4 for M_f).
         """
         K = object_ids.size
         rotations = np.tile(np.eye(3), (K, 1, 1))
