@@ -21,7 +21,7 @@ segmentation_node:
     segmenter_params: '{}'
     window_frames: 30
     run_every: 1
-    min_frames: 10
+    min_frames: 12
     min_track_frames: 8
     coverage: 0.8
     n_objects: 0

@@ -23,7 +23,7 @@ segmentation_node:
     segmenter_params: "{}"                # JSON object of constructor parameters of the method
     window_frames: 30                     # F
     run_every: 1                          # batch segmentation every k frames
-    min_frames: 10                        # labels start once the window holds this many frames
+    min_frames: 12                        # labels start once the window holds this many frames
     min_track_frames: 8
     coverage: 0.8
     n_objects: 0                          # 0 = estimate

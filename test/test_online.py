@@ -279,9 +279,10 @@ def test_parameters_are_checked():
 def test_sim_segments_a_scene_with_objects_entering_and_leaving():
     # Real `sim` segmenter, run every 10 frames; three bodies, one entering at 100 and leaving at 230.
     scene = make_scene(n_frames=300, seed=1, points=(100, 70, 60))
-    seg = OnlineSegmenter(method='sim', run_every=10)
+    # Fits every 10 frames from frame 10: the entering object is seen by the fit at 110.
+    seg = OnlineSegmenter(method='sim', run_every=10, min_frames=10)
     results, missing = run(seg, scene)
-    assert missing == 9
+    assert missing == seg.min_frames - 1
     errors, switches = summary(results)
     assert errors.mean() < 0.03, errors.mean()
     assert np.median(errors) < 0.02
@@ -308,7 +309,7 @@ def test_background_fit_labels_every_frame_from_the_last_model(mode):
                 results.append((out, scene.truth[f]))
             if f % 10 == 0:
                 seg.flush()        # deterministic: a fit started here is adopted by the next frame
-        assert len(results) == 51
+        assert len(results) == 60 - seg.min_frames + 1
         errors, switches = summary(results)
         assert errors.mean() < 0.03 and switches == 0
         adopted = sum(out.stats['ran_segmenter'] for out, _ in results)
@@ -317,3 +318,21 @@ def test_background_fit_labels_every_frame_from_the_last_model(mode):
         seg.close()
     with pytest.raises(ValueError, match='cannot run in a process'):
         OnlineSegmenter(background='process', segmenter_factory=Oracle)
+
+
+@pytest.mark.parametrize('mode', ['thread', 'process'])
+def test_first_fit_starts_in_the_background_before_labels_are_due(mode):
+    # No frame should pay for a whole fit in line: the first fit starts once tracks are long
+    # enough, and is ready to adopt before the window reaches min_frames.
+    scene = make_scene(n_frames=20, seed=8, points=(80, 60), enter=(0, 0), leave=(None, None))
+    seg = OnlineSegmenter(method='sim', background=mode)
+    seg.warm_up()
+    try:
+        for f in range(seg.min_frames - 1):
+            assert seg.process(scene.ids[f], scene.u[f], scene.v[f], None, scene.stamps[f]) is None
+        assert seg.flush()                      # a model from the early fit, before any label
+        f = seg.min_frames - 1
+        out = seg.process(scene.ids[f], scene.u[f], scene.v[f], None, scene.stamps[f])
+        assert out is not None and (out.labels >= 0).mean() > 0.9
+    finally:
+        seg.close()

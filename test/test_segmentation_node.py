@@ -19,7 +19,7 @@ from msg_conversions.diagnostics import status_values
 from msg_conversions.stamps import make_header, stamp_to_ns
 from ms_ros.core.metrics import misclassification
 from ms_ros.core.online import OnlineSegmenter
-from ms_ros.nodes.segmentation_node import SegmentationNode
+from ms_ros.nodes.segmentation_node import PARAMS, SegmentationNode
 from test_online import id_switches, make_scene, oracle_factory
 
 RELIABLE = 10
@@ -115,10 +115,11 @@ def test_labels_every_frame_poses_and_markers(harness_factory):
     h.connect()
     n_expected = feed_flow_controlled(h, scene, list(range(80)))
     assert len(h.labels) == n_expected
-    assert set(h.labels) == set(scene.stamps[9:])           # one labels message per frame, input stamps
+    first = h.node.get_parameter('min_frames').value - 1
+    assert set(h.labels) == set(scene.stamps[first:])       # one labels message per frame, input stamps
     errors = []
     results = []
-    for f in range(9, 80):
+    for f in range(first, 80):
         lab = h.labels[scene.stamps[f]]
         order = np.argsort(scene.ids[f])
         np.testing.assert_array_equal(np.sort(lab['id']), scene.ids[f][order])
@@ -266,9 +267,10 @@ def test_installed_console_script_labels_every_frame_at_30hz(harness_factory):
                 next_time += 1 / 30
             executor.spin_once(timeout_sec=max(0.0, min(0.005, next_time - time.monotonic())))
         end = time.monotonic() + 5.0
-        while len(got) < 66 and time.monotonic() < end:
+        first = {p.name: p.default for p in PARAMS}['min_frames'] - 1
+        while len(got) < 75 - first and time.monotonic() < end:
             executor.spin_once(timeout_sec=0.01)
-        assert set(got) == set(scene.stamps[9:])             # every frame from the 10th on
+        assert set(got) == set(scene.stamps[first:])         # every frame once min_frames are held
         errors = [misclassification(got[scene.stamps[f]]['label'],
                                     dict(zip(scene.ids[f], scene.truth[f])) and
                                     np.array([dict(zip(scene.ids[f], scene.truth[f]))[i]

@@ -210,7 +210,7 @@ class OnlineSegmenter:
     process(ids, u, v, sigma, stamp) -> FrameLabels (None until min_frames frames are held).
     """
 
-    def __init__(self, method='sim', F=30, run_every=1, min_frames=10, min_track_frames=8,
+    def __init__(self, method='sim', F=30, run_every=1, min_frames=12, min_track_frames=8,
                  coverage=0.8, segmenter_params=None, n_objects=None, min_assign_frames=3,
                  assign_threshold=4.0, noise_floor=0.5, min_overlap=3, id_memory=30,
                  spatial_neighbours=5, compute_poses=True, background=False, segmenter_factory=None,
@@ -319,12 +319,20 @@ class OnlineSegmenter:
             # Time went backwards (a looped bag): the old model describes another scene.
             self.associator.reset()
             self._clear_model()
-        if not check.accepted or self.window.fill < self.min_frames:
+        if not check.accepted:
+            return None
+        first = self.background != 'off' and not self._member_ids.size
+        if self.window.fill < self.min_frames:
+            if first and self._pending is None and self.window.fill >= self.min_track_frames:
+                # Start the first fit in the background a frame or two before labels are due,
+                # so no frame pays for a whole fit in line (it would set the latency's p99).
+                self._segment(self.window.X, self.window.ids, self.window.run_lengths(), early=True)
             return None
         X = self.window.X
         win_ids = self.window.ids
         run = self.window.run_lengths()
-        ran = self._collect()
+        # Without any model yet, wait for the early first fit rather than label nothing.
+        ran = self._collect(wait=first)
         if self._since_run is None or self._since_run + 1 >= self.run_every:
             ran = self._segment(X, win_ids, run) or ran
         else:
@@ -348,7 +356,7 @@ class OnlineSegmenter:
         return FrameLabels(check.stamp, check.ids, check.u, check.v, labels, object_ids,
                            rotations, translations, stats)
 
-    def _segment(self, X, win_ids, run):
+    def _segment(self, X, win_ids, run, early=False):
         """Start (background) or run the batch segmenter on the tracks complete over the last T frames.
 
         T is the longest span, at least min_track_frames, whose complete tracks cover
@@ -368,8 +376,8 @@ class OnlineSegmenter:
         self._since_run = 0
         job = (X[-T:, sel].copy(), _nan_sigma(self.window.sigma[sel]), self._warm_start(win_ids[sel]))
         meta = (win_ids[sel], T, self._generation)
-        if self.background != 'off' and self._member_ids.size:
-            # (The first fit runs in line: until it there is no model to label frames with.)
+        if self.background != 'off' and (self._member_ids.size or early):
+            # (Else the first fit runs in line: until it there is no model to label frames with.)
             self._pending = (self._executor().submit(*self._job(*job)), meta)
             return False
         return self._adopt(_fit(self._factory, self._params(), *job), meta)

@@ -62,7 +62,7 @@ PARAMS = (
     Param('window_frames', 30, 'sliding window length F, frames', range=(3, 1000)),
     Param('run_every', 1, 'run the batch segmenter every k frames; labels in between from the model',
           range=(1, 1000)),
-    Param('min_frames', 10, 'frames in the window before labels are published', range=(2, 1000)),
+    Param('min_frames', 12, 'frames in the window before labels are published', range=(2, 1000)),
     Param('min_track_frames', 8, 'shortest span (frames) of the tracks the segmenter sees', range=(2, 1000)),
     Param('coverage', 0.8, 'fraction of the features in view the segmented span must cover', range=(0.05, 1.0)),
     Param('n_objects', 0, 'number of objects, 0 = estimate', range=(0, 100)),
