@@ -29,6 +29,7 @@ INSTALL_REQUIRES = [
     'mcap-ros2-support',
     'rosbags',
     'PyYAML',
+    'threadpoolctl',  # the nodes' blas_threads parameter
     'matplotlib',  # the demo's and the benchmark's pictures
 ]
 

@@ -7,11 +7,6 @@ and the pairwise memberships are merged with Bayes' rule (note 9).
 """
 import numpy as np
 
-try:  # small dense problems: multi-threaded BLAS only adds contention (10-100x slower SVDs)
-    from threadpoolctl import threadpool_limits
-except ImportError:  # pragma: no cover
-    threadpool_limits = None
-
 from ms_ros.core import pda_2d, pda_3d
 from ms_ros.core.pda_em import em_refine
 from ms_ros.core.pda_multiframe import combine_pairwise
@@ -55,12 +50,6 @@ class _PDASegmenter:
 
     def fit(self, X, sigma=None):
         """Segment trajectories X (F, N, 2); sigma an optional (N,) pixel noise std per feature."""
-        if threadpool_limits is None:
-            return self._fit(X, sigma)
-        with threadpool_limits(limits=1, user_api='blas'):
-            return self._fit(X, sigma)
-
-    def _fit(self, X, sigma):
         X = np.asarray(X, dtype=float)
         if X.ndim != 3 or X.shape[2] != 2:
             raise ValueError(f'trajectories must have shape (F, N, 2), got {X.shape}')

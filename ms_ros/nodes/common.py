@@ -219,10 +219,7 @@ class DiagnosticsPublisher:
 
 def limit_blas_threads(n=1):
     """Cap BLAS threads: on small matrices a threaded BLAS on a busy machine is ~10x slower."""
-    try:
-        import threadpoolctl
-    except ImportError:
-        return False
+    import threadpoolctl
     threadpoolctl.threadpool_limits(int(n))
     return True
 
