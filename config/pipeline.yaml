@@ -13,7 +13,7 @@ segmentation_node:
     features_qos: reliable
     features_queue_depth: 10
     image_qos: sensor_data
-    queue_size: 30
+    queue_size: 5
     max_features: 3000                    # more per frame: the longest-lived are kept, the rest labelled -1
     blas_threads: 1
     diagnostics_period: 1.0

@@ -53,7 +53,7 @@ PARAMS = (
     Param('image_qos', 'sensor_data', 'QoS of the image subscription', choices=QOS_CHOICES, read_only=True),
     Param('max_features', 3000, 'features per frame the segmenter takes; beyond, the longest-lived are kept',
           range=(10, 1000000), read_only=True),
-    Param('queue_size', 30, 'frames waiting for the segmenter; the oldest is dropped beyond this',
+    Param('queue_size', 5, 'frames waiting for the segmenter; the oldest is dropped beyond this',
           range=(1, 1000), read_only=True),
     Param('blas_threads', 1, 'BLAS threads (small matrices: 1 is fastest)', range=(1, 64), read_only=True),
     Param('method', 'sim', 'segmentation method (ms_ros.core.registry)', choices=tuple(METHODS)),
