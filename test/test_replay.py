@@ -247,6 +247,24 @@ def test_replay_feature_bag_scores_against_truth_labels(capsys, tmp_path, repo_r
     assert again['id_switches'] == res['id_switches']
 
 
+def test_replay_with_default_parameters_in_its_own_domain(capsys, tmp_path, repo_root):
+    """The bundled three-body feature bag through the nodes as installed: accurate, stable ids, poses."""
+    import os
+    from ms_ros.nodes.segmentation_node import PARAMS
+    domain = (int(os.environ.get('ROS_DOMAIN_ID', '0')) + 37) % 200
+    out = tmp_path / 'rec'
+    code, stdout, err = _run(capsys, repo_root / 'bags' / 'three_bodies_features', '--out', out,
+                             '--json', '--domain-id', domain)
+    assert code == 0, err
+    res = json.loads(stdout)
+    first = {p.name: p.default for p in PARAMS}['min_frames']
+    assert res['recorded']['/segmentation/labels'] == 90 - first + 1
+    assert res['misclassification'] < 0.03
+    assert res['id_switches'] <= 1
+    assert len(res['pose_error_deg']['per_object']) == 3
+    assert res['pose_error_deg']['median'] < 3.0
+
+
 # -- ms-pipeline ------------------------------------------------------------------------------
 @pytest.mark.skipif(not HAVE_SEGMENTER, reason='ms_ros.nodes.segmentation_node not available yet')
 def test_pipeline_runs_live_with_ros_args_and_stops_cleanly():

@@ -79,6 +79,8 @@ def parse_args(argv=None):
                    help=f'bag to replay (default: the bundled bags/{DEFAULT_BAG})')
     p.add_argument('--out', default='out',
                    help='folder for the recording and pictures (default out/)')
+    p.add_argument('--domain-id', type=int, metavar='N',
+                   help='ROS domain of the replay (default: ROS_DOMAIN_ID)')
     p.add_argument('--window', type=int, default=WINDOW_FRAMES,
                    help=f'frames of the window drawn in the pictures (default {WINDOW_FRAMES})')
     args = p.parse_args(argv)
@@ -550,8 +552,9 @@ def run(args):
         raise DemoError(f'{out_dir}: cannot create the output folder: {err.strerror}') from None
     stem = bag.name if bag.is_dir() else bag.stem
     try:
+        domain = [] if args.domain_id is None else ['--domain-id', str(args.domain_id)]
         res = replay.run(replay.parse_args([str(bag), '--out', str(out_dir / f'{stem}_replay'),
-                                            '--pose-lag', str(POSE_LAG)]))
+                                            '--pose-lag', str(POSE_LAG), *domain]))
     except (replay.InputError, BagError) as err:
         raise DemoError(str(err)) from None
     if res.get('bag_error'):

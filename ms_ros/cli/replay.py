@@ -56,6 +56,9 @@ def parse_args(argv=None):
                    help='1 = real time, 0 = as fast as the nodes keep up (default 0)')
     p.add_argument('--image-topic', metavar='T', help='image topic (default: found by type)')
     p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.add_argument('--domain-id', type=int, metavar='N',
+                   help='ROS domain of the replay (default: ROS_DOMAIN_ID); another id keeps it '
+                   'apart from a live robot or a second replay on this host')
     # Lag of the relative-rotation pose score: the node's default window (DESIGN.md acceptance).
     p.add_argument('--pose-lag', type=int, default=30, help=argparse.SUPPRESS)
     # Frames ahead of the pipeline at --rate 0; 1 measured fastest on two busy cores.
@@ -214,7 +217,8 @@ def _run_nodes(args, reader, frame, frame_type, n_frames, out):
     t_start = time.monotonic()
     context = rclpy.Context()
     ros_args = ['--ros-args', '--params-file', args.params] if args.params else []
-    rclpy.init(args=['ms-replay', *ros_args], context=context)
+    domain = {} if args.domain_id is None else {'domain_id': args.domain_id}
+    rclpy.init(args=['ms-replay', *ros_args], context=context, **domain)
     nodes = []
 
     def make(factory, **kwargs):
