@@ -28,3 +28,13 @@ def hopkins_dir():
 @pytest.fixture(scope='session')
 def repo_root():
     return REPO
+
+
+@pytest.fixture
+def ctx():
+    """A private rclpy Context for one test, shut down after it."""
+    import rclpy
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    yield context
+    context.try_shutdown()

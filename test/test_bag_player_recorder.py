@@ -17,6 +17,7 @@ from msg_conversions.camera_info import Intrinsics, intrinsics_to_camera_info
 from msg_conversions.clouds import features_to_cloud, make_features
 from msg_conversions.image import numpy_to_image
 from msg_conversions.stamps import make_header, stamp_to_ns
+from ros_helpers import spin_until as _spin_until
 from ms_ros.bagio.reader import BagError, open_bag
 from ms_ros.bagio.writer import BagWriter
 from ms_ros.nodes.bag_player import BagPlayer
@@ -50,19 +51,6 @@ def _all(path):
         return list(r.messages())
 
 
-@pytest.fixture
-def ctx():
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    yield context
-    context.try_shutdown()
-
-
-def _spin_until(ex, cond, timeout=10.0):
-    deadline = time.monotonic() + timeout
-    while not cond() and time.monotonic() < deadline:
-        ex.spin_once(timeout_sec=0.01)
-    return cond()
 
 
 def test_reader_formats_and_errors(tmp_path):

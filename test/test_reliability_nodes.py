@@ -15,6 +15,7 @@ from msg_conversions.clouds import cloud_to_features, features_to_cloud, make_fe
 from msg_conversions.diagnostics import status_values
 from msg_conversions.image import numpy_to_image
 from msg_conversions.stamps import make_header, stamp_to_ns
+from ros_helpers import spin_until as _spin_until
 from ms_ros.core.metrics import misclassification
 from ms_ros.nodes.tracker_node import TrackerNode
 from test_online import make_scene
@@ -41,11 +42,6 @@ class RecordingLogger:
         return sum(needle in text for _, text in self.lines)
 
 
-def _spin_until(executor, cond, timeout=5.0):
-    deadline = time.monotonic() + timeout
-    while not cond() and time.monotonic() < deadline:
-        executor.spin_once(timeout_sec=0.01)
-    return cond()
 
 
 # -- tracker_node -----------------------------------------------------------------------------

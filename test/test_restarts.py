@@ -1,5 +1,4 @@
 """A node restarted mid-stream: the other one recovers by itself, labels come again within one window."""
-import time
 
 import numpy as np
 import pytest
@@ -13,6 +12,7 @@ from sensor_msgs.msg import Image, PointCloud2
 from msg_conversions.clouds import cloud_to_features, cloud_to_labels
 from msg_conversions.image import image_to_numpy
 from msg_conversions.stamps import stamp_to_ns
+from ros_helpers import spin_until
 from ms_ros.bagio.reader import open_bag
 from ms_ros.core.metrics import misclassification
 from ms_ros.core.online import OnlineSegmenter
@@ -137,10 +137,7 @@ class Pipeline:
         node.destroy_node()
 
     def spin_until(self, cond, timeout=5.0):
-        deadline = time.monotonic() + timeout
-        while not cond() and time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.005)
-        return cond()
+        return spin_until(self.executor, cond, timeout, step=0.005)
 
     def connected(self):
         return self.spin_until(lambda: self.pub.get_subscription_count() > 0

@@ -17,6 +17,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from msg_conversions.clouds import cloud_to_labels, features_to_cloud, make_features
 from msg_conversions.diagnostics import status_values
 from msg_conversions.stamps import make_header, stamp_to_ns
+from ros_helpers import spin_until
 from ms_ros.core.metrics import misclassification
 from ms_ros.core.online import OnlineSegmenter
 from ms_ros.nodes.segmentation_node import PARAMS, SegmentationNode
@@ -50,10 +51,7 @@ class Harness:
         self.poses[stamp_to_ns(msg.header.stamp)] = msg
 
     def spin_until(self, condition, timeout=10.0):
-        deadline = time.monotonic() + timeout
-        while not condition() and time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.01)
-        return condition()
+        return spin_until(self.executor, condition, timeout)
 
     def connect(self):
         assert self.spin_until(lambda: self.pub.get_subscription_count() > 0 and

@@ -1,5 +1,4 @@
 """tracker_node over real DDS: one /features cloud per image, with the image's header."""
-import time
 
 import cv2
 import numpy as np
@@ -15,24 +14,12 @@ from msg_conversions.clouds import cloud_to_features
 from msg_conversions.diagnostics import status_values
 from msg_conversions.image import numpy_to_compressed, numpy_to_image
 from msg_conversions.stamps import make_header, stamp_to_ns
+from ros_helpers import spin_until as _spin_until
 from ms_ros.nodes.tracker_node import TrackerNode
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 
-@pytest.fixture
-def ctx():
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    yield context
-    context.try_shutdown()
-
-
-def _spin_until(executor, cond, timeout=5.0):
-    deadline = time.monotonic() + timeout
-    while not cond() and time.monotonic() < deadline:
-        executor.spin_once(timeout_sec=0.02)
-    return cond()
 
 
 def _texture(shape=(120, 160), shift=0.0):
