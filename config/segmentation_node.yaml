@@ -17,6 +17,7 @@ segmentation_node:
     queue_size: 5                         # frames waiting for the segmenter; oldest dropped beyond
     max_features: 3000                    # more per frame: the longest-lived are kept, the rest labelled -1
     blas_threads: 1
+    startup_timeout: 30.0                 # s to wait for the segmenter process before subscribing
     diagnostics_period: 1.0               # s
     # Online segmentation (ms_ros/core/online.py)
     method: sim                           # any name of ms_ros.core.registry

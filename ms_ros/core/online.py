@@ -122,9 +122,17 @@ def _fit_by_name(method, params, Xs, sigma, warm=None):
     return _fit(lambda **p: make_segmenter(method, **p), params, Xs, sigma, warm)
 
 
-def _import_method(method):
+def _prime_method(method):
+    """Import the method and fit a tiny two-object problem, so the first real fit pays no import."""
     from ms_ros.core.registry import segmenter_class
     segmenter_class(method)
+    rng = np.random.default_rng(0)
+    Xs = np.concatenate([rng.normal(size=(12, 1, 2)) * rng.normal(size=(1, 20, 2)) + k * 5.0
+                         for k in range(2)], axis=1)
+    try:
+        _fit_by_name(method, {'n_objects': 2}, Xs, None)
+    except Exception:      # priming is best effort: a real fit reports its own errors
+        pass
 
 
 class FitProcess:
@@ -412,10 +420,20 @@ class OnlineSegmenter:
                 self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='ms_ros_segmenter')
         return self._pool
 
-    def warm_up(self):
-        """Start the background process now (its imports take a second) without waiting for it."""
-        if self.background == 'process':
-            self._executor().submit(_import_method, self.method)
+    def warm_up(self, timeout=0.0):
+        """Start the background process now and prime it (its imports take a second or more).
+
+        Waits up to `timeout` seconds for it to be ready; returns True when it is. A node
+        waits before subscribing, so the first frames are not queued behind the imports.
+        """
+        if self.background != 'process':
+            return True
+        future = self._executor().submit(_prime_method, self.method)
+        try:
+            future.result(timeout=timeout or None) if timeout else None
+        except Exception:          # TimeoutError, or the process died: the first fit will say
+            return False
+        return future.done()
 
     def _adopt(self, outcome, meta):
         """Make a finished fit the current model (stable ids through the associator); True if adopted."""

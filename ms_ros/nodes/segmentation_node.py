@@ -55,6 +55,8 @@ PARAMS = (
           range=(10, 1000000), read_only=True),
     Param('queue_size', 5, 'frames waiting for the segmenter; the oldest is dropped beyond this',
           range=(1, 1000), read_only=True),
+    Param('startup_timeout', 30.0, 'seconds to wait for the segmenter process to be ready before subscribing',
+          range=(0.0, 600.0), read_only=True),
     Param('blas_threads', 1, 'BLAS threads (small matrices: 1 is fastest)', range=(1, 64), read_only=True),
     Param('method', 'sim', 'segmentation method (ms_ros.core.registry)', choices=tuple(METHODS)),
     Param('segmenter_params', '{}', 'JSON object of extra constructor parameters of the method',
@@ -125,7 +127,12 @@ class SegmentationNode(Node):
             self.segmenter = make_online_segmenter(p)
         except (ValueError, ImportError) as exc:
             raise ValueError(f'bad segmentation parameters: {exc}') from None
-        self.segmenter.warm_up()
+        started = time.monotonic()
+        if self.segmenter.warm_up(timeout=p['startup_timeout']):
+            self.get_logger().debug(f'segmenter ready in {time.monotonic() - started:.2f} s')
+        else:
+            self.get_logger().warning(f'segmenter not ready after {p["startup_timeout"]} s; '
+                                      'the first frames may be dropped')
         add_validation(self, PARAMS, self._reconfigure)
         self.problems = ProblemLog(self.get_logger())
         self.meter = RateLatency()
