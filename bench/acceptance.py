@@ -1,0 +1,87 @@
+"""Scene acceptance: every ms-synth scene, fresh seeds, replayed in real time through the nodes.
+
+    .venv/bin/python bench/acceptance.py [--seeds 7 11] [--kinds images features] [--rate 1]
+
+For each scene x seed x kind (image bag through tracker + segmenter, or features bag through
+the segmenter alone) it writes the bag with ms-synth, replays it with `ms-replay --rate R --json`
+on a private ROS domain, and prints mean misclassification, id switches per 100 label frames
+and the median 30-frame relative rotation error; writes bench/acceptance.json.
+"""
+import argparse
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import tempfile
+
+BIN = pathlib.Path(sys.executable).parent
+TARGETS = {'misclassification': 0.03, 'switches_per_100': 1.0, 'pose_deg': 3.0}
+# The pose target applies to affine cameras; pinhole close-ups are reported, not judged.
+AFFINE_CAMERAS = {'orthographic', 'weak-perspective'}
+
+
+def scenes():
+    out = subprocess.run([BIN / 'ms-synth', '--list'], capture_output=True, text=True, check=True).stdout
+    rows = [line.split(None, 2) for line in out.splitlines() if line.strip()]
+    return [(name, camera.strip('[]')) for name, camera, _ in rows]
+
+
+def run_one(scene, camera, seed, kind, rate, workdir, domain):
+    bag = workdir / f'{scene}_{seed}_{kind}'
+    cmd = [BIN / 'ms-synth', scene, '--seed', str(seed), '--out', str(bag), '--force']
+    if kind == 'features':
+        cmd.append('--features')
+    subprocess.run(cmd, check=True, capture_output=True)
+    res = subprocess.run([BIN / 'ms-replay', str(bag), '--rate', str(rate), '--json',
+                          '--domain-id', str(domain), '--out', str(bag) + '_replay'],
+                         capture_output=True, text=True)
+    if res.returncode != 0:
+        return {'scene': scene, 'seed': seed, 'kind': kind, 'error': res.stderr.strip()[-300:]}
+    report = json.loads(res.stdout.strip().splitlines()[-1])
+    frames = report.get('frames_scored') or 0
+    pose = (report.get('pose_error_deg') or {}).get('median')
+    row = {'scene': scene, 'camera': camera, 'seed': seed, 'kind': kind,
+           'misclassification': report.get('misclassification'),
+           'id_switches': report.get('id_switches'), 'frames_scored': frames,
+           'switches_per_100': 100.0 * (report.get('id_switches') or 0) / max(frames, 1),
+           'pose_deg': pose, 'latency_ms': report.get('latency_ms')}
+    row['pass'] = (row['misclassification'] is not None
+                   and row['misclassification'] <= TARGETS['misclassification']
+                   and row['switches_per_100'] <= TARGETS['switches_per_100']
+                   and (camera not in AFFINE_CAMERAS or (pose is not None and pose <= TARGETS['pose_deg'])))
+    return row
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--seeds', type=int, nargs='+', default=[7, 11])
+    ap.add_argument('--kinds', nargs='+', default=['images', 'features'], choices=['images', 'features'])
+    ap.add_argument('--scenes', nargs='+', default=None)
+    ap.add_argument('--rate', type=float, default=1.0)
+    ap.add_argument('--out', default=str(pathlib.Path(__file__).with_name('acceptance.json')))
+    args = ap.parse_args(argv)
+    rows = []
+    domain = 100 + os.getpid() % 100
+    with tempfile.TemporaryDirectory() as tmp:
+        for scene, camera in scenes():
+            if args.scenes and scene not in args.scenes:
+                continue
+            for kind in args.kinds:
+                for seed in args.seeds:
+                    row = run_one(scene, camera, seed, kind, args.rate, pathlib.Path(tmp), domain)
+                    rows.append(row)
+                    if 'error' in row:
+                        print(f'{scene:20s} {kind:8s} seed {seed:3d}  ERROR {row["error"]}', flush=True)
+                        continue
+                    pose = 'n/a' if row['pose_deg'] is None else f'{row["pose_deg"]:.2f}'
+                    print(f'{scene:20s} {kind:8s} seed {seed:3d}  mis {100 * row["misclassification"]:6.2f} %'
+                          f'  switches/100 {row["switches_per_100"]:5.2f}  pose {pose:>6s} deg'
+                          f'  {"pass" if row["pass"] else "FAIL"}', flush=True)
+    passed = sum(1 for r in rows if r.get('pass'))
+    print(f'{passed}/{len(rows)} pass')
+    pathlib.Path(args.out).write_text(json.dumps({'targets': TARGETS, 'rate': args.rate, 'rows': rows}, indent=1))
+
+
+if __name__ == '__main__':
+    main()
