@@ -26,6 +26,12 @@ from ms_ros.core.trajectories import measurement_matrix, observed_mask
 MIN_OBSERVED_FRAMES = 2
 
 
+def _own_distance(D, labels):
+    """Total distance of the labelled trajectories to their own group's subspace (D is k x N)."""
+    cols = np.flatnonzero(labels >= 0)
+    return float(D[labels[cols], cols].sum())
+
+
 class RobustSIMSegmenter:
     """Segment trajectories X (F, N, 2) into independently moving rigid objects."""
 
@@ -289,9 +295,14 @@ class RobustSIMSegmenter:
         labels = np.where(labels >= 0, labels, D.argmin(axis=0))
         D = self._distances(W, labels, k, dim, self._observed)
         score = subspace.subspace_silhouette(D, labels)
-        if score > best[k][0]:
-            r = best[k][2]
-            best[k] = (score, labels, r, best[k][3])
+        if score <= best[k][0]:
+            return
+        # The silhouette alone favours the old labelling when a group has shrunk to a compact
+        # patch (after an occlusion): its poor subspace pushes newly seen members of that object
+        # to another one. The old labelling must also fit no worse (K-subspaces objective).
+        D_best = self._distances(W, best[k][1], k, dim, self._observed)
+        if _own_distance(D, labels) <= _own_distance(D_best, best[k][1]):
+            best[k] = (score, labels, best[k][2], best[k][3])
 
     def _scan(self, W, Vt, ranks, dim, rng, best, repair):
         """Cluster at every candidate rank r for the object counts ranks[r]; keep the best per k."""
