@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ms_ros.core import ksubspaces
 from ms_ros.core.association import ObjectAssociator
 from ms_ros.core.pose_tracking import (CAMERA_MODELS, RotationChains, newest_pose, shape_model, window_motion,
                                       window_sigma)
@@ -72,10 +73,19 @@ def _fit(factory, params, Xs, sigma, warm=None):
     try:
         seg = factory(**params)
         seg.fit(Xs, sigma=sigma, **(warm or {}))
-        return (np.asarray(seg.labels_, np.int64), getattr(seg, 'rank_', None),
+        return (_refined(np.asarray(seg.labels_, np.int64), Xs), getattr(seg, 'rank_', None),
                 time.perf_counter() - t0, _order_candidates(seg, Xs, sigma))
     except (ValueError, ArithmeticError, np.linalg.LinAlgError, RuntimeError) as exc:
         return exc
+
+
+def _refined(labels, Xs):
+    """labels after K-subspaces steps (ms_ros.core.ksubspaces) when the window is complete."""
+    W = np.concatenate([Xs[..., 0], Xs[..., 1]], axis=0)          # 2T x N, eq. 1
+    k = int(labels.max()) + 1 if labels.size else 0
+    if k < 2 or not np.isfinite(W).all():
+        return labels
+    return ksubspaces.refine_if_better(W, labels, k, d=min(3, W.shape[0] - 1))
 
 
 def _order_candidates(seg, Xs, sigma=None):
@@ -98,6 +108,8 @@ def _order_candidates(seg, Xs, sigma=None):
     for k, cand in cands.items():
         labels = np.asarray(cand[1], np.int64)
         if k in rss and labels.shape == (N,) and np.isfinite(cand[0]):
+            if complete:
+                labels = ksubspaces.refine_if_better(W, labels, int(k), d=min(3, W.shape[0] - 1))
             out[int(k)] = (labels, float(rss[k]), float(cand[0]),
                            _group_residuals(W, labels, k) if complete else None)
     if not out:
