@@ -8,13 +8,15 @@ use_sim_time for the rest).
 """
 import argparse
 import json
+import math
 import os
 import shutil
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
+# numpy and the nodes are imported where used: main() first starts the segmenter's fit
+# process, whose imports then overlap with this process's own.
 
 EXIT_BAD_INPUT = 2
 OUTPUT_TOPICS = {
@@ -66,7 +68,7 @@ def parse_args(argv=None):
     # The tracking half alone (benchmarks, or a bag for another segmenter).
     p.add_argument('--no-segmenter', action='store_true', help=argparse.SUPPRESS)
     args = p.parse_args(argv)
-    if not (args.rate >= 0 and np.isfinite(args.rate)):
+    if not (args.rate >= 0 and math.isfinite(args.rate)):
         p.error(f'--rate must be >= 0, not {args.rate}')
     if not 1 <= args.max_in_flight <= 100 or args.pose_lag < 1:
         p.error('--max-in-flight must be in 1..100 and --pose-lag >= 1')
@@ -285,6 +287,7 @@ def _run_nodes(args, reader, frame, frame_type, n_frames, out):
 def _play(args, context, executor, nodes, player, recorder, frame, n_frames, answer_topic,
           answered_by_pipeline, t_start):
     """Spin until the bag is played and the last answers are in; the run's result dict."""
+    import numpy as np
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import PointCloud2
 
@@ -347,6 +350,7 @@ def _play(args, context, executor, nodes, player, recorder, frame, n_frames, ans
 
 def score_recording(path, pose_lag=30):
     """Ground-truth scores of a replay recording (empty dict parts where the truth is missing)."""
+    import numpy as np
     from rclpy.serialization import deserialize_message
     from geometry_msgs.msg import PoseArray
     from sensor_msgs.msg import Image, PointCloud2
@@ -432,6 +436,9 @@ def _summary(res):
 def main(argv=None):
     args = parse_args(argv)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if not args.no_segmenter and Path(args.bag).exists():
+        from ms_ros.core.fit_process import FitProcess
+        FitProcess.prestart()
     from ms_ros.bagio.reader import BagError
     try:
         res = run(args)

@@ -14,13 +14,7 @@ different frames compare. With background=
 so the per-frame cost is the labelling alone.
 """
 import time
-import collections
-import os
-import pickle
-import subprocess
-import sys
-import threading
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,6 +22,7 @@ from scipy.spatial import cKDTree
 
 from ms_ros.core import ksubspaces
 from ms_ros.core.association import ObjectAssociator
+from ms_ros.core.fit_process import FitProcess
 from ms_ros.core.pose_tracking import (CAMERA_MODELS, RotationChains, newest_pose, shape_model, window_motion,
                                       window_sigma)
 from ms_ros.core.registry import make_segmenter
@@ -147,81 +142,6 @@ def _prime_method(method):
         pass
 
 
-class FitProcess:
-    """A child Python process running picklable jobs sent over a pipe; submit() returns a Future.
-
-    Not multiprocessing: its spawn re-imports the parent's main script, and fork is unsafe
-    beside DDS threads. The child exits when its stdin closes, so also when the parent dies.
-    """
-
-    def __init__(self):
-        # One BLAS thread in the child: the other cores serve the frames.
-        env = dict(os.environ, OPENBLAS_NUM_THREADS='1', OMP_NUM_THREADS='1', MKL_NUM_THREADS='1')
-        self._proc = subprocess.Popen(
-            [sys.executable, '-c', 'from ms_ros.core.online import serve_fits; serve_fits()'],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
-        self._lock = threading.Lock()
-        self._futures = collections.deque()
-        self._reader = threading.Thread(target=self._read, name='ms_ros_fit_reader', daemon=True)
-        self._reader.start()
-
-    def submit(self, fn, *args):
-        future = Future()
-        with self._lock:
-            try:
-                pickle.dump((fn, args), self._proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
-                self._proc.stdin.flush()
-            except (OSError, ValueError) as exc:
-                future.set_exception(RuntimeError(f'fit process gone: {exc}'))
-                return future
-            self._futures.append(future)
-        return future
-
-    def _read(self):
-        while True:
-            try:
-                result = pickle.load(self._proc.stdout)
-            except (EOFError, OSError, pickle.UnpicklingError):
-                break
-            with self._lock:
-                future = self._futures.popleft() if self._futures else None
-            if future is not None:
-                future.set_result(result)
-        with self._lock:
-            while self._futures:
-                self._futures.popleft().set_exception(RuntimeError('fit process exited'))
-
-    def shutdown(self, wait=True, cancel_futures=True):
-        try:
-            self._proc.stdin.close()
-        except OSError:
-            pass
-        try:
-            self._proc.wait(timeout=5.0 if wait else 0.5)
-        except subprocess.TimeoutExpired:
-            self._proc.kill()
-            self._proc.wait()
-        self._reader.join(timeout=1.0)
-
-
-def serve_fits():
-    """Child side of FitProcess: unpickle (fn, args), run, pickle the result back, until EOF."""
-    import signal
-    # Ctrl-C reaches the whole process group: the parent decides, and closes our stdin.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
-    sys.stdout = sys.stderr          # a stray print must not corrupt the result pipe
-    while True:
-        try:
-            fn, args = pickle.load(stdin)
-        except (EOFError, OSError):
-            return
-        try:
-            result = fn(*args)
-        except Exception as exc:     # reported to the parent as a failed fit, never a dead child
-            result = RuntimeError(f'{type(exc).__name__}: {exc}')
-        pickle.dump(result, stdout, protocol=pickle.HIGHEST_PROTOCOL)
-        stdout.flush()
 
 
 class OnlineSegmenter:
@@ -427,7 +347,7 @@ class OnlineSegmenter:
     def _executor(self):
         if self._pool is None:
             if self.background == 'process':
-                self._pool = FitProcess()
+                self._pool = FitProcess.take_prestarted() or FitProcess()
             else:
                 self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='ms_ros_segmenter')
         return self._pool
