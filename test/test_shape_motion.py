@@ -190,3 +190,79 @@ def test_gram_singular_values_match_the_svd():
         np.testing.assert_allclose(s_top[3] ** 2, np.sum(s[3:] ** 2), rtol=1e-6)   # the tail energy
         for U_g in (U_all[:, :3], U_top[:, :3]):
             np.testing.assert_allclose(np.abs(np.sum(U_g * U[:, :3], axis=0)), 1.0, atol=1e-8)
+
+
+def near_frontal_plane(seed, F=30, P=200, noise=0.5, drift=0.0):
+    """(F, P, 2) pixels of a 208 x 176 px plane whose normal passes ~4 deg from the optical axis.
+
+    Its two tilt branches (R_f, D R_f D) then lie only ~8 deg apart in every frame: the
+    planar-linear scene's plane. drift adds a random walk per feature (a KLT tracker's drift).
+    """
+    rng = np.random.default_rng(seed)
+    S = np.vstack([rng.uniform(-104, 104, P), rng.uniform(-88, 88, P), np.zeros(P)])
+    S -= S.mean(axis=1, keepdims=True)
+    t = np.arange(F) - F / 2
+    R = Rotation.from_rotvec(np.column_stack([np.full(F, 0.07), 0.004 * t, 0.002 * t])).as_matrix()
+    X = np.einsum('fij,jp->fpi', R[:, :2], S) + np.array([300.0, 240.0])
+    X = X + rng.normal(scale=noise, size=X.shape)
+    if drift:
+        X = X + np.cumsum(rng.normal(scale=drift, size=X.shape), axis=0)
+    return X, R
+
+
+def test_near_fronto_parallel_plane_keeps_one_tilt_branch():
+    # One frame whose tilt the noise shrinks let the frame-by-frame choice cross to the other
+    # branch for the rest of the window (3 of these 10 windows: 8 deg errors before the fix).
+    errors = []
+    for seed in range(10):
+        X, R = near_frontal_plane(seed)
+        m = recover_shape_and_motion(X, sigma=0.5)
+        assert m.degenerate == 'planar'
+        errors.append(relative_rotation_error_deg(m.rotations, R))
+    assert max(errors) < 5.5 and np.median(errors) < 4.0, np.round(errors, 2)   # measured max 4.4
+
+
+def test_tilt_branches_follow_a_crossing_of_the_fronto_parallel_pose():
+    from ms_ros.core.shape_motion import _continuous_mirrors
+    F = 40
+    t = np.arange(F) - 17.3
+    # The normal sweeps straight through the optical axis: both branches touch once.
+    R = Rotation.from_rotvec(np.column_stack([0.004 * t, 0.003 * t, 0.002 * t + 0.3])).as_matrix()
+    rng = np.random.default_rng(1)
+    flip = rng.random(F) < 0.5
+    scrambled = np.where(flip[:, None, None], MIRROR @ R @ MIRROR, R)
+    noisy = (Rotation.from_matrix(scrambled) * Rotation.from_rotvec(rng.normal(scale=0.003, size=(F, 3)))).as_matrix()
+    out = _continuous_mirrors(noisy)
+    # One branch throughout (either: mirroring every frame is the global depth mirror).
+    same = [np.degrees(np.arccos(np.clip((np.trace(out[f] @ R[f].T) - 1) / 2, -1, 1))) < 2.0 for f in range(F)]
+    mirrored = [np.degrees(np.arccos(np.clip((np.trace(out[f] @ (MIRROR @ R[f] @ MIRROR).T) - 1) / 2, -1, 1))) < 2.0
+                for f in range(F)]
+    assert all(same) or all(mirrored)
+
+
+def test_flat_object_under_tracker_drift_is_solved_as_a_plane():
+    # A KLT tracker's drift is correlated in time and fills a third direction of W* far above
+    # the sigma it reports, so the rank test calls a plane rank 3; its general metric upgrade
+    # then turns the drift into depth (6-7 deg errors before, or a singular shape solve).
+    errors = []
+    for seed in range(10):
+        X, R = near_frontal_plane(seed, drift=0.03)
+        m = recover_shape_and_motion(X, sigma=0.1)
+        assert m.degenerate == 'planar'
+        for value in (m.rotations, m.translations, m.shape):
+            assert np.isfinite(value).all()
+        errors.append(relative_rotation_error_deg(m.rotations, R))
+    assert max(errors) < 5.5 and np.median(errors) < 4.0, np.round(errors, 2)    # measured max 4.6
+    # A box is not flat however little of it turns: it stays general.
+    X, R, _, _ = rigid_body(3, spin=0.2)
+    assert recover_shape_and_motion(X, sigma=0.1).degenerate == 'general'
+
+
+def test_shape_solve_survives_views_without_depth():
+    from ms_ros.core.shape_motion import _shape_from_motion
+    R = np.broadcast_to(np.eye(3), (10, 3, 3))              # the same view in every frame
+    C = np.random.default_rng(0).normal(size=(10, 8, 2))
+    S = _shape_from_motion(R, np.ones(10), C)
+    assert np.isfinite(S).all()
+    np.testing.assert_allclose(S[:2], C.mean(axis=0).T, atol=1e-6)
+    np.testing.assert_allclose(S[2], 0.0, atol=1e-6)

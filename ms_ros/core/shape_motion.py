@@ -8,11 +8,13 @@ D = diag(1, 1, -1) reproduces every image exactly. We pick the mirror whose shap
 non-negative third moment of depth, sum_p z_p^3 >= 0, one choice for all frames.
 Relative rotations R_f R_0^T are therefore comparable to ground truth up to that mirror.
 
-Degeneracies (section 8): a plane (registered rank 2) keeps a tilt-sign ambiguity in
-every frame under orthography; it is resolved by smooth motion (_continuous_mirrors)
-and is unreliable where the plane passes through the fronto-parallel pose or turns
-little. Lines, translating objects, weak-perspective planes, fewer than 4 fully
-observed points or fewer than 3 frames leave the rotation undetermined: identity.
+Degeneracies (section 8): a plane (registered rank 2, or rank 3 with a third singular
+value below FLAT_RATIO of the second) keeps a tilt-sign ambiguity in every frame under
+orthography; it is resolved by smooth motion over the whole window (_continuous_mirrors)
+and stays weak where the plane turns little out of its own plane (its tilt is then hardly
+constrained over a 30-frame window). Lines, translating objects, weak-perspective planes,
+fewer than 4 fully observed points or fewer than 3 frames leave the rotation undetermined:
+identity.
 
 Translations: (u_bar_f, v_bar_f, 0) under orthography (eq. 14: the origin at the centroid
 makes the translation column of M the image centroid). Under weak perspective the
@@ -27,6 +29,12 @@ import scipy.linalg
 from ms_ros.core.rank import noise_energy, rank_from_singular_values
 
 _MIRROR = np.diag([1.0, 1.0, -1.0])
+# A registered rank 3 whose third singular value is below this fraction of the second is taken
+# for a plane (section 8). Tracker drift is correlated in time: it fills a third direction of
+# W* far above the noise the tracker reports, and the general metric upgrade then turns it
+# into depth. Measured on the synthetic scenes: planes 0.000-0.006, boxes >= 0.007 (a box
+# seen mostly by one face and turning slowly), a 35 x 300 px rod 0.016-0.038.
+FLAT_RATIO = 0.006
 
 
 @dataclass
@@ -123,6 +131,9 @@ def _refine_planar(A, l, iterations=50, ftol=1e-8, xtol=1e-8):
     r, J = _planar_residual(G, l)
     cost = float(r @ r)
     mu = 1e-6
+    # L = B B^T is positive semi-definite: from a definite start, steps stay definite (with
+    # an indefinite L a negative direction lets lambda_max = 1 hold for a degenerate shape).
+    keep_definite = _definite(l)
     for _ in range(iterations):
         H, g = J.T @ J, J.T @ r
         try:
@@ -132,7 +143,7 @@ def _refine_planar(A, l, iterations=50, ftol=1e-8, xtol=1e-8):
         l_new = l + step
         r_new, J_new = _planar_residual(G, l_new)
         cost_new = float(r_new @ r_new)
-        if np.isfinite(cost_new) and cost_new <= cost:
+        if np.isfinite(cost_new) and cost_new <= cost and (not keep_definite or _definite(l_new)):
             done = (cost - cost_new <= ftol * cost
                     or np.linalg.norm(step) <= xtol * (xtol + np.linalg.norm(l_new)))
             l, r, J, cost = l_new, r_new, J_new, cost_new
@@ -144,6 +155,24 @@ def _refine_planar(A, l, iterations=50, ftol=1e-8, xtol=1e-8):
             if mu > 1e8:
                 break
     return l
+
+
+# Smallest eigenvalue ratio of L = B B^T accepted for a plane: the metric shape at most
+# 1 / sqrt(ratio) times longer than the image one, i.e. no plane seen within ~80 deg of edge-on.
+# Near such a singular L the constraints hold almost exactly for any slowly turning plane
+# (a long strip nearly edge-on explains small image changes by tiny turns): it is the
+# degenerate answer of short windows, not a view of a textured plane.
+_PLANAR_MIN_RATIO = 0.02
+
+
+def _definite(l):
+    """Whether the symmetric 2 x 2 matrix (L11, L12, L22) is positive definite and not near singular."""
+    tr, det = l[0] + l[2], l[0] * l[2] - l[1] ** 2
+    if not (l[0] > 0 and l[2] > 0 and det > 0):
+        return False
+    # eigenvalue ratio w_min / w_max >= r  <=>  det >= r / (1 + r)^2 tr^2
+    r = _PLANAR_MIN_RATIO
+    return bool(det >= r / (1.0 + r) ** 2 * tr * tr)
 
 
 def _sym2_rows(a, b):
@@ -165,17 +194,63 @@ def _complete_planar_rows(N):
 def _continuous_mirrors(R):
     """Per-frame choice between R_f and D R_f D (the plane's tilt sign) that moves smoothly.
 
-    Each choice is compared with the constant-velocity prediction R_{f-1} R_{f-2}^T R_{f-1}
-    (with R_{f-1} itself at frame 1): where the plane passes through the fronto-parallel
-    pose both branches touch, and only the rate of turn tells them apart.
+    The choice minimises the summed squared second differences sum_f ||R_f - 2 R_{f-1} +
+    R_{f-2}||^2 over the whole window (Viterbi over the pairs of successive choices), not
+    frame by frame: near the fronto-parallel pose both branches lie only twice the tilt
+    apart, so one noisy frame misleads a greedy choice, and every later frame follows it.
+    Second differences (the rate of turn), since where the plane passes through the
+    fronto-parallel pose both branches touch and only the rate tells them apart.
     """
-    R = R.copy()
-    for f in range(1, R.shape[0]):
-        pred = R[f - 1] if f == 1 else R[f - 1] @ R[f - 2].T @ R[f - 1]
-        flipped = _MIRROR @ R[f] @ _MIRROR
-        if np.sum((flipped - pred) ** 2) < np.sum((R[f] - pred) ** 2):
-            R[f] = flipped
-    return R
+    F = R.shape[0]
+    if F < 3:
+        return R.copy()
+    C = np.stack([R, _MIRROR @ R @ _MIRROR], axis=1)                # (F, 2, 3, 3)
+    # d2[f, a, b, c]: cost of choices a, b, c at frames f, f + 1, f + 2.
+    d2 = np.sum((C[:-2, :, None, None] - 2.0 * C[1:-1, None, :, None] + C[2:, None, None, :]) ** 2,
+                axis=(-2, -1))
+    # Frame 0 keeps its branch: mirroring every frame is the global depth mirror (decided later).
+    cost = np.array([[0.0, 0.0], [np.inf, np.inf]])                 # (choice f - 1, choice f)
+    back = np.zeros((F - 2, 2, 2), np.int64)
+    for f in range(F - 2):
+        total = cost[:, :, None] + d2[f]                            # (a, b, c)
+        back[f] = np.argmin(total, axis=0)
+        cost = np.min(total, axis=0)
+    choice = np.zeros(F, np.int64)
+    choice[-2:] = np.unravel_index(np.argmin(cost), cost.shape)
+    for f in range(F - 3, -1, -1):
+        choice[f] = back[f, choice[f + 1], choice[f + 2]]
+    choice = _smooth_normal_choice(R[:, :2, 2], choice)
+    return C[np.arange(F), choice]
+
+
+def _smooth_normal_choice(n, choice, degree=2, passes=3):
+    """Refine per-frame branch choices so the plane normal's image part moves on a low-order curve.
+
+    D R D flips the sign of n_f = (R_f)_{xy,z}, the normal's component across the view. Second
+    differences judge a switch by the few frames around it, so a frame whose tilt the noise
+    shrinks (both branches almost touch) lets the path cross over at little cost; the true
+    normal moves on a smooth curve over the whole window, which a switched path cannot fit.
+    Each pass tries flipping every suffix of frames and keeps the flip that lowers the
+    residual of a polynomial fit in time most.
+    """
+    F = n.shape[0]
+    if F <= degree + 2:
+        return choice
+    t = np.linspace(-1.0, 1.0, F)
+    Q = np.linalg.qr(np.vander(t, degree + 1))[0]
+    P = np.eye(F) - Q @ Q.T                                        # residual projector
+    choice = choice.copy()
+    for _ in range(passes):
+        y = np.where(choice[:, None] == 1, -n, n)                  # (F, 2) chosen normals
+        r = P @ y
+        # P (mask_k * y) for every suffix start k: reverse cumulative sums of P[:, f] y_f.
+        Z = np.cumsum((P[:, :, None] * y[None])[:, ::-1], axis=1)[:, ::-1]   # (F rows, k, 2)
+        res = np.sum((r[:, None, :] - 2.0 * Z) ** 2, axis=(0, 2))  # residual after flipping f >= k
+        k = int(np.argmin(res[1:])) + 1
+        if not res[k] < np.sum(r ** 2) * (1.0 - 1e-9):
+            break
+        choice[k:] = 1 - choice[k:]
+    return choice
 
 
 def _nearest_rotation(R):
@@ -206,7 +281,10 @@ def _shape_from_motion(R, scales, C):
     Wr = np.concatenate([C[:, :, 0], C[:, :, 1]], axis=0)
     # Normal equations: M is 2F x 3 with near-orthogonal columns, so they are well conditioned
     # and far cheaper than lstsq's SVD over the n right-hand sides.
-    return np.linalg.solve(M.T @ M, M.T @ Wr)
+    # A tiny ridge keeps it solvable when every frame shows the same view (no depth
+    # direction in M): the depth of the points then comes out 0 instead of an exception.
+    MtM = M.T @ M
+    return np.linalg.solve(MtM + 1e-10 * np.trace(MtM) * np.eye(3), M.T @ Wr)
 
 
 def _svd_by_gram(Wr, top=None):
@@ -282,6 +360,8 @@ def _register(X_obj, sigma=1.0, T=1.0):
             Wr = np.concatenate([C[:, :, 0], C[:, :, 1]], axis=0)    # W* (2F x n)
             reg.s, reg.U = _svd_by_gram(Wr, top=3)
             reg.rank = rank_from_singular_values(reg.s, noise, T, min_rank=1, max_rank=3)
+            if reg.rank == 3 and FLAT_RATIO and reg.s[2] < FLAT_RATIO * reg.s[1]:
+                reg.rank = 2
             reg.degenerate = {3: 'general', 2: 'planar', 1: 'linear'}[reg.rank]
     return reg
 
