@@ -199,3 +199,140 @@ def test_many_trajectories_use_nystrom_landmarks_and_stay_accurate():
     assert misclassification(approx.labels_, truth) <= 0.01
     assert np.array_equal(approx.labels_, exact.labels_)
     assert approx.affinity_.shape == (300, 300)
+
+
+# -- fast paths: each must give what the plain computation gives --------------------------------
+
+def _reference_top(A, k):
+    """Top-k eigenpairs of D^-1/2 A D^-1/2 from a full dense decomposition."""
+    d = A.sum(axis=1, dtype=float)
+    M = A.astype(float) / np.sqrt(np.outer(d, d))
+    w, U = np.linalg.eigh(M)
+    return w[::-1][:k], U[:, ::-1][:, :k]
+
+
+def _subspace_gap(U, V):
+    """Largest principal-angle sine between the column spans of U and V (orthonormal columns)."""
+    return np.linalg.norm(V - U @ (U.T @ V), 2)
+
+
+@pytest.mark.parametrize('n, points', [(2, 80), (3, 60), (2, 40)])
+def test_batched_eigenvectors_match_a_full_decomposition(n, points):
+    from ms_ros.core.spectral import batched_normalized_top_eigenvectors, right_singular_vectors
+    X, _ = rigid_scene(n, points=points, noise=2.0, seed=30 + n)
+    W = np.concatenate([X[:, :, 0], X[:, :, 1]])
+    _, Vt = right_singular_vectors(W - W.mean(axis=1, keepdims=True))
+    ranks = range(2 * n, 4 * n + 1)
+    A = np.stack([powered_affinity(Vt[:r].T, 3.0, out=np.empty((W.shape[1],) * 2, np.float32))
+                  for r in ranks])
+    w, U = batched_normalized_top_eigenvectors(A, n)
+    assert w.shape == (len(ranks), n) and U.shape == (len(ranks), W.shape[1], n)
+    for i in range(len(ranks)):
+        w_ref, U_ref = _reference_top(A[i], n)
+        assert np.allclose(w[i], w_ref, atol=1e-5)
+        assert _subspace_gap(U[i], U_ref) < 1e-3
+        assert np.allclose(U[i].T @ U[i], np.eye(n), atol=1e-5)
+
+
+def test_batched_eigenvectors_find_repeated_eigenvalues_and_fall_back():
+    from ms_ros.core.spectral import batched_normalized_top_eigenvectors
+    # Three exactly separated groups: eigenvalue 1 three times, which one Krylov sequence
+    # cannot see (the solver renews exhausted directions at random).
+    truth = np.repeat(np.arange(3), 50)
+    A = (truth[:, None] == truth[None, :]).astype(np.float32)
+    w, U = batched_normalized_top_eigenvectors(A[None], 3)
+    assert np.allclose(w[0], 1.0, atol=1e-5)
+    indicators = (truth[:, None] == np.arange(3)).astype(float) / np.sqrt(50)
+    assert _subspace_gap(U[0], indicators) < 1e-4
+    # Too few Krylov vectors allowed: the ARPACK path answers, with the same subspace.
+    X, _ = rigid_scene(2, points=80, noise=2.0, seed=33)
+    V = np.linalg.svd(np.concatenate([X[:, :, 0], X[:, :, 1]]) - 0, full_matrices=False)[2][:6].T
+    B = powered_affinity(V, 3.0)[None].astype(np.float32)
+    w2, U2 = batched_normalized_top_eigenvectors(B, 2, max_dim=3)
+    w_ref, U_ref = _reference_top(B[0], 2)
+    assert np.allclose(w2[0], w_ref, atol=1e-5) and _subspace_gap(U2[0], U_ref) < 1e-3
+
+
+def test_batched_kmeans_is_the_sequential_kmeans():
+    from ms_ros.core.spectral import _kmeans_pp, _lloyd, normalize_rows
+    rng = np.random.default_rng(5)
+    for trial in range(40):
+        k = 2 + trial % 3
+        N = int(rng.integers(k, 300))
+        Y = normalize_rows(rng.normal(size=(k, k))[rng.integers(0, k, N)] + 0.7 * rng.normal(size=(N, k)))
+        if trial % 10 == 9:
+            Y[:] = Y[0]                      # one distinct point: the degenerate branches
+        seed = int(rng.integers(1 << 31))
+        r_new, r_ref = np.random.default_rng(seed), np.random.default_rng(seed)
+        best, best_cost = None, np.inf
+        for _ in range(3):
+            out = _lloyd(Y, _kmeans_pp(Y, k, r_ref), 50)
+            if out is not None and out[1] < best_cost:
+                best, best_cost = out
+        labels = kmeans(Y, k, r_new)
+        if best is not None:
+            assert np.array_equal(labels, best)
+        else:
+            assert labels.shape == (N,) and labels.max() < k
+        # Both consumed the same random numbers.
+        assert r_new.random() == r_ref.random()
+
+
+@pytest.mark.parametrize('degenerate', [False, True])
+def test_kmeans_many_is_kmeans_call_after_call(degenerate):
+    from ms_ros.core.spectral import _kmeans_sequential, kmeans_many, normalize_rows
+    rng = np.random.default_rng(6)
+    Ys = []
+    for i in range(7):
+        k = 2 + i % 3
+        N = int(rng.integers(30, 200))
+        centres = rng.normal(size=(k, k))
+        Ys.append(normalize_rows(centres[rng.integers(0, k, N)] + 0.5 * rng.normal(size=(N, k))))
+    if degenerate:
+        Ys[3][:] = Ys[3][0]          # its seeding draws differently: the whole batch is replayed
+    Ys.append(np.ones((1, 2)))        # fewer points than clusters: no draws at all
+    r_new, r_ref = np.random.default_rng(9), np.random.default_rng(9)
+    many = kmeans_many(Ys, r_new)
+    for Y, labels in zip(Ys, many):
+        assert np.array_equal(labels, _kmeans_sequential(Y, Y.shape[1], r_ref, 3, 50))
+    assert r_new.random() == r_ref.random()
+
+
+def test_subspace_fast_paths_match_the_plain_computation():
+    import scipy.linalg
+    from ms_ros.core.subspace import flag_outliers, top_eigenvectors
+    rng = np.random.default_rng(2)
+    for m in (4, 12, 50):
+        C = rng.normal(size=(m, m + 7))
+        S = C @ C.T
+        ref = scipy.linalg.eigh(S, subset_by_index=[m - 3, m - 1], driver='evr')[1]
+        assert np.array_equal(top_eigenvectors(S, 3), ref)
+    X, truth = rigid_scene(2, seed=40)
+    W = np.concatenate([X[:, :, 0], X[:, :, 1]])
+    D = affine_subspace_distances(W, truth, 2)
+    for j in range(2):
+        # Squared distance to the group's mean + span of its top-3 principal directions.
+        G = W[:, truth == j]
+        mu = G.mean(axis=1, keepdims=True)
+        U = np.linalg.svd(G - mu, full_matrices=False)[0][:, :3]
+        R = W - mu
+        expected = (R ** 2).sum(axis=0) - ((U.T @ R) ** 2).sum(axis=0)
+        assert np.allclose(D[j], np.maximum(expected, 0), rtol=1e-6, atol=1e-6 * expected.max())
+    # Remembered group fits: a permuted labelling refits nothing and gives the same rows.
+    fits = {}
+    first = affine_subspace_distances(W, truth, 2, fits=fits)
+    assert np.array_equal(first, D) and len(fits) == 2
+    assert np.array_equal(affine_subspace_distances(W, 1 - truth, 2, fits=fits), D[::-1])
+    assert len(fits) == 2
+    observed = rng.random(W.shape) > 0.2
+    Dm = affine_subspace_distances(W, truth, 2, observed=observed)
+    assert np.array_equal(affine_subspace_distances(W, 1 - truth, 2, observed=observed, fits=fits), Dm[::-1])
+    assert len(fits) == 4
+    # Passing the known distances changes nothing but the time.
+    Xo = np.concatenate([X, rng.uniform(0, 600, size=(X.shape[0], 3, 2))], axis=1)
+    Wo = np.concatenate([Xo[:, :, 0], Xo[:, :, 1]])
+    labels = np.concatenate([truth, [0, 1, 0]])
+    plain = flag_outliers(Wo, labels, 2, 3, 100.0)
+    given = flag_outliers(Wo, labels, 2, 3, 100.0, D=affine_subspace_distances(Wo, labels, 2))
+    assert np.array_equal(plain, given)
+    assert plain[-3] == -1 and plain[-1] == -1 and (plain[:-3] == truth).all()

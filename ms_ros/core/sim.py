@@ -24,6 +24,8 @@ from ms_ros.core.trajectories import measurement_matrix, observed_mask
 
 # A trajectory needs this many observed frames to carry any motion information.
 MIN_OBSERVED_FRAMES = 2
+# Largest stack of float32 affinities solved in one batch (spectral.batched_normalized_top_eigenvectors).
+STACK_BYTES = 8 << 20
 
 
 def _own_distance(D, labels):
@@ -100,12 +102,14 @@ class RobustSIMSegmenter:
         self.n_objects_ = 0
         self._init = None
         self._init_rank = None if init_rank is None or init_labels is None else int(init_rank)
-        # Subspace distances per labelling: most candidate ranks give the same labels.
+        # Subspace distances per labelling: most candidate ranks give the same labels; and
+        # each group's fitted subspace per member set (labellings permuted or partly equal).
         self._dcache = {}
+        self._fits = {}
         try:
             return self._fit(X, W, obs, usable, N, init_labels)
         finally:
-            self._dcache = {}
+            self._dcache, self._fits = {}, {}
 
     def _fit(self, X, W, obs, usable, N, init_labels):
         """fit() after the shared set-up."""
@@ -160,8 +164,9 @@ class RobustSIMSegmenter:
         key = (id(W), labels.dtype.str, labels.tobytes(), k, dim, None if observed is None else id(observed))
         hit = self._dcache.get(key)
         if hit is None:
-            # W and observed are kept in the entry so that their ids stay unique.
-            hit = (W, observed, subspace.affine_subspace_distances(W, labels, k, dim, observed))
+            # W is kept in the entries so that its id stays unique (as observed is).
+            fits = self._fits.setdefault(id(W), (W, {}))[1]
+            hit = (W, observed, subspace.affine_subspace_distances(W, labels, k, dim, observed, fits=fits))
             self._dcache[key] = hit
         return hit[2]
 
@@ -314,24 +319,51 @@ class RobustSIMSegmenter:
             # O(N m) per rank instead of the N x N affinity.
             m = max(self.n_landmarks, 2 * (self.d + 2) * max(max(ks) for ks in ranks.values()))
             landmarks = np.sort(np.random.default_rng(self.random_state).choice(N, min(m, N), replace=False))
-            bufs = (np.empty((landmarks.size,) * 2, np.float32), np.empty((N, landmarks.size), np.float32))
+        embeddings = self._embeddings(Vt, ranks, landmarks)
+        runs = [(r, k) for r in sorted(ranks) for k in sorted(set(ranks[r]))]
+        Ys = [spectral.normalize_rows(embeddings[r][:, :k]) for r, k in runs]
+        if repair or any(Y.shape[1] != k for Y, (_, k) in zip(Ys, runs)):
+            found = [self._cluster(Y, k, rng, W, dim, repair) for Y, (_, k) in zip(Ys, runs)]
         else:
-            # One N x N buffer for every rank (the affinity of the winner is recomputed on demand).
-            buf = np.empty((N, N), dtype=np.float32)
+            # Plain k-means at every (r, k): one batched call, the same draws and labels.
+            found = spectral.kmeans_many(Ys, rng, n_init=self.n_init)
+        for (r, k), labels in zip(runs, found):
+            D = self._distances(W, labels, k, dim, observed)
+            score = subspace.subspace_silhouette(D, labels)
+            self.scores_[(k, r)] = score
+            if k not in best or score > best[k][0]:
+                best[k] = (score, labels, r, None)
+
+    def _embeddings(self, Vt, ranks, landmarks=None):
+        """{r: (N, k_top) spectral embedding of rank r}: top eigenvectors of the normalised affinity.
+
+        Ranks that need the same number of eigenvectors are solved together, one stack of
+        float32 affinities (half the memory traffic) and one batched block Lanczos
+        (spectral.batched_normalized_top_eigenvectors), in stacks that stay in the cache. With
+        landmarks, the stack holds the landmarks' affinities and each rank's eigenvectors are
+        extended to every trajectory (Nystrom). The affinity of the winner is recomputed on demand.
+        """
+        N = Vt.shape[1]
+        n = N if landmarks is None else landmarks.size
+        # A stack larger than the cache would be streamed from memory at every Lanczos step.
+        per_stack = max(1, STACK_BYTES // (4 * n * n))
+        groups = {}
         for r in sorted(ranks):
-            k_top = max(ranks[r])
-            if landmarks is None:
-                A = spectral.powered_affinity(Vt[:r].T, self.alpha, out=buf)
-                w, U = spectral.normalized_top_eigenvectors(A, k_top)
-            else:
-                U, w = spectral.nystrom_embedding(Vt[:r].T, landmarks, k_top, self.alpha, bufs)
-            for k in sorted(set(ranks[r])):
-                labels = self._cluster(spectral.normalize_rows(U[:, :k]), k, rng, W, dim, repair)
-                D = self._distances(W, labels, k, dim, observed)
-                score = subspace.subspace_silhouette(D, labels)
-                self.scores_[(k, r)] = score
-                if k not in best or score > best[k][0]:
-                    best[k] = (score, labels, r, None)
+            groups.setdefault(max(ranks[r]), []).append(r)
+        chunks = [(k_top, rs[i:i + per_stack]) for k_top, rs in groups.items()
+                  for i in range(0, len(rs), per_stack)]
+        out = {}
+        extension = None if landmarks is None else np.empty((N, n), np.float32)
+        for k_top, rs in chunks:
+            A = np.empty((len(rs), n, n), dtype=np.float32)
+            for i, r in enumerate(rs):
+                V = Vt[:r].T if landmarks is None else Vt[:r, landmarks].T
+                spectral.powered_affinity(V, self.alpha, out=A[i])
+            w, U = spectral.batched_normalized_top_eigenvectors(A, k_top)
+            for i, r in enumerate(rs):
+                out[r] = U[i] if landmarks is None else spectral.nystrom_extension(
+                    Vt[:r].T, landmarks, A[i], w[i], U[i], self.alpha, out=extension)
+        return out
 
     def _cluster(self, Y, k, rng, W, dim, repair):
         """k-means labels of the embedding Y, without groups too small to be an object.

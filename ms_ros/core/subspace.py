@@ -7,47 +7,113 @@ should lie much closer to its own object's subspace than to any other's. Unlike 
 fit residual, this does not reward a degenerate (low-rank) object for absorbing points of
 another, because those points stay close to the subspace they came from.
 """
+import functools
+
 import numpy as np
 import scipy.linalg
 
 from ms_ros.core.missing import outer_rows
 
+_SYEVR, _SYEVR_LWORK = scipy.linalg.get_lapack_funcs(('syevr', 'syevr_lwork'), dtype=np.float64)
 
-def affine_subspace_distances(W, labels, k, d=3, observed=None):
+
+@functools.lru_cache(maxsize=256)
+def _syevr_work(n):
+    """(lwork, liwork) LAPACK asks for an n x n dsyevr (what scipy.linalg.eigh passes)."""
+    work, iwork, info = _SYEVR_LWORK(n, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f'dsyevr workspace query failed ({info})')
+    return int(work.real), int(iwork)
+
+
+def top_eigenvectors(S, d):
+    """(m, d) eigenvectors of the d largest eigenvalues of the symmetric S, ascending.
+
+    scipy.linalg.eigh(S, subset_by_index=[m - d, m - 1], driver='evr') with the same LAPACK
+    call and workspace, so the same numbers, without its argument handling: it runs for every
+    group of every candidate labelling, and at 2F x 2F (about 50 x 50) that handling costs as
+    much as the decomposition.
+    """
+    m = S.shape[0]
+    lwork, liwork = _syevr_work(m)
+    _, U, found, _, info = _SYEVR(S, compute_v=1, range='I', lower=1, il=m - d + 1, iu=m,
+                                  lwork=lwork, liwork=liwork)
+    if info != 0 or found != d:
+        return scipy.linalg.eigh(S, subset_by_index=[m - d, m - 1], driver='evr', check_finite=False)[1]
+    return U
+
+
+def affine_subspace_distances(W, labels, k, d=3, observed=None, fits=None):
     """(k, N) squared distances of every column of W to each group's best affine d-subspace.
 
     With `observed` (a 2F x N mask), W is a completed matrix: the subspaces are fitted to it but
     each column is compared on its observed entries only (least squares over those rows), so
     that filled-in values, which lean towards the group that filled them, do not vote.
     Groups with fewer than d + 2 members get +inf (too few points to fit and check a subspace).
+    fits: optional dict, kept by the caller for one W, remembering every group's fit by its
+    members (candidate labellings often share groups, or are permutations of each other).
     """
     W = np.asarray(W, dtype=float)
     N = W.shape[1]
     D = np.full((k, N), np.inf)
     if observed is not None and observed.all():
         observed = None
-    O = None if observed is None else observed.astype(float)
+    if fits is None:
+        fits = {}
+    if observed is None:
+        return _complete_distances(W, labels, k, d, D, fits)
+    O = observed.astype(float)
     for j in range(k):
         members = labels == j
         if members.sum() < d + 2:
             continue
-        mean = W[:, members].mean(axis=1, keepdims=True)
-        C = W[:, members] - mean
-        # Basis of the group's subspace from the small 2F x 2F scatter matrix.
-        m = C.shape[0]
-        _, U = scipy.linalg.eigh(C @ C.T, subset_by_index=[m - d, m - 1], driver='evr',
-                                 check_finite=False)
+        key = ('observed', d, members.tobytes())
+        if key not in fits:
+            mean = W[:, members].mean(axis=1, keepdims=True)
+            C = W[:, members] - mean
+            # Basis of the group's subspace from the small 2F x 2F scatter matrix.
+            fits[key] = (mean, top_eigenvectors(C @ C.T, d))
+        mean, U = fits[key]
         R = W - mean
-        if O is None:
-            P = U.T @ R
-            D[j] = np.einsum('ij,ij->j', R, R) - np.einsum('ij,ij->j', P, P)
-        else:
-            Ro = R * O
-            G = (O.T @ outer_rows(U)).reshape(N, d, d) + 1e-9 * np.eye(d)
-            b = Ro.T @ U
-            c = np.linalg.solve(G, b[..., None])[..., 0]
-            # Mean over observed rows, so short and long trajectories compare fairly.
-            D[j] = (np.einsum('ij,ij->j', Ro, R) - np.einsum('pi,pi->p', b, c)) / np.maximum(O.sum(0), 1)
+        Ro = R * O
+        G = (O.T @ outer_rows(U)).reshape(N, d, d) + 1e-9 * np.eye(d)
+        b = Ro.T @ U
+        c = np.linalg.solve(G, b[..., None])[..., 0]
+        # Mean over observed rows, so short and long trajectories compare fairly.
+        D[j] = (np.einsum('ij,ij->j', Ro, R) - np.einsum('pi,pi->p', b, c)) / np.maximum(O.sum(0), 1)
+        np.maximum(D[j], 0.0, out=D[j])
+    return D
+
+
+def _complete_distances(W, labels, k, d, D, fits):
+    """affine_subspace_distances of a complete W, filling D (k, N).
+
+    |w - mu|^2 - |U^T (w - mu)|^2 for every group from one product of the stacked means and
+    bases with W, instead of a 2F x N residual per group; W is centred first, so the expanded
+    squares cancel no worse than the residuals did.
+    """
+    Wc = W - W.mean(axis=1, keepdims=True)
+    fitted = []
+    for j in range(k):
+        members = labels == j
+        if members.sum() < d + 2:
+            continue
+        key = ('complete', d, members.tobytes())
+        if key not in fits:
+            Cj = Wc[:, members]
+            mu = Cj.mean(axis=1)
+            C = Cj - mu[:, None]
+            # Basis of the group's subspace from the small 2F x 2F scatter matrix.
+            fits[key] = (mu, top_eigenvectors(C @ C.T, d))
+        fitted.append((j, *fits[key]))
+    if not fitted:
+        return D
+    P = np.concatenate([np.column_stack([mu, U]) for _, mu, U in fitted], axis=1).T @ Wc
+    sq = np.einsum('ij,ij->j', Wc, Wc)
+    for i, (j, mu, U) in enumerate(fitted):
+        block = P[i * (d + 1):(i + 1) * (d + 1)]
+        Pu = block[1:] - (U.T @ mu)[:, None]
+        D[j] = sq - 2.0 * block[0] + mu @ mu - np.einsum('ij,ij->j', Pu, Pu)
         np.maximum(D[j], 0.0, out=D[j])
     return D
 
@@ -90,6 +156,7 @@ def flag_outliers(W, labels, k, d, factor, observed=None, n_iter=2, trim=0.2, D=
     # removes the pull of any gross outlier while barely moving a clean group's subspace.
     if D is None:
         D = affine_subspace_distances(W, labels, k, d, observed)
+    D_labels = D
     own = D[np.maximum(labels, 0), np.arange(labels.size)]
     flagged = np.zeros(labels.size, dtype=bool)
     for j in range(k):
@@ -97,7 +164,9 @@ def flag_outliers(W, labels, k, d, factor, observed=None, n_iter=2, trim=0.2, D=
         if members.sum() >= 2 * (d + 2):
             flagged |= members & (own > np.quantile(own[members], 1.0 - trim))
     for _ in range(n_iter):
-        D = affine_subspace_distances(W, np.where(flagged, -1, labels), k, d, observed)
+        # Nothing flagged (the usual second round): the fit of `labels` itself, known already.
+        D = D_labels if not flagged.any() else affine_subspace_distances(
+            W, np.where(flagged, -1, labels), k, d, observed)
         if not np.isfinite(D).any(axis=0).all():
             break
         new = residual_outliers(D, factor)
