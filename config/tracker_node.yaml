@@ -17,7 +17,11 @@ tracker_node:
     quality_level: 0.01
     min_distance: 8.0                     # px
     block_size: 7
-    win_size: 21                          # px, odd
+    win_size: 15                          # px, odd; small windows stay on one surface
     max_level: 3
     fb_threshold: 1.0                     # px forward-backward error
     sigma_floor: 0.1                      # px
+    ncc_threshold: 0.8                    # drop a track whose patch no longer matches (0 = off)
+    ncc_patch: 11                         # px, odd: side of the appearance patch
+    ncc_refresh: 10                       # frames between renewals of the verified appearance
+    merge_distance: 0.0                   # px: drop both of two closer tracks (0 = off)

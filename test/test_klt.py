@@ -83,3 +83,120 @@ def test_forward_backward_check_drops_occluded_tracks():
 def test_rejects_non_gray8():
     with pytest.raises(ValueError, match='uint8'):
         KLTTracker().step(np.zeros((10, 10, 3), np.uint8))
+
+
+# -- purity: a track follows one surface point or retires ---------------------------------------
+
+def _square(seed, n=15, contrast=110):
+    rng = np.random.default_rng(seed)
+    tex = cv2.GaussianBlur(rng.random((n, n)).astype(np.float32), (0, 0), 1.0)
+    return cv2.normalize(tex, None, 0, contrast, cv2.NORM_MINMAX)
+
+
+def _crossing_frame(k, ta, tb, shape=(100, 160)):
+    """Two textured squares sliding through each other, added like transparent objects."""
+    img = np.full(shape, 30.0, np.float32)
+    n = ta.shape[0]
+    corners = np.array([[30 + 2 * k, 40], [115 - 2 * k, 41]])
+    for (x, y), tex in zip(corners, (ta, tb)):
+        img[y:y + n, x:x + n] += tex
+    return img.astype(np.uint8), corners.astype(float)
+
+
+def _worst_offsets(tracker, frames=40):
+    """{id: largest distance from the point of its square it started on} over the crossing."""
+    ta, tb = _square(1), _square(2)
+    born, worst = {}, {}
+    for k in range(frames):
+        img, corners = _crossing_frame(k, ta, tb)
+        feats = tracker.step(img)
+        for i, u, v in zip(feats['id'].tolist(), feats['u'], feats['v']):
+            rel = np.array([u, v]) - corners
+            if i not in born:
+                inside = np.all((rel >= -1) & (rel <= ta.shape[0]), axis=1)
+                assert inside.any(), 'a corner was found off the squares'
+                # Born where the squares overlap: no single true point to follow.
+                j = int(np.argmax(inside))
+                born[i] = (j, rel[j]) if inside.sum() == 1 else None
+            if born[i] is None:
+                continue
+            own, offset = born[i]
+            worst[i] = max(worst.get(i, 0.0), float(np.linalg.norm(rel[own] - offset)))
+    return worst
+
+
+def test_crossing_spots_retire_their_ids_instead_of_swapping():
+    # Without the appearance check LK follows whichever square dominates the window.
+    plain = _worst_offsets(KLTTracker(max_features=40, min_features=40, ncc_threshold=0.0))
+    assert max(plain.values()) > 10.0
+    tracker = KLTTracker(max_features=40, min_features=40)
+    worst = _worst_offsets(tracker)
+    assert max(worst.values()) < 3.0, sorted(worst.values())[-5:]
+    # The squares are re-detected after the crossing: more ids than squares' corners at the start.
+    assert len(worst) > len(plain)
+
+
+def _occlusion_run(tracker, frames=45):
+    """Static texture, an opaque textured square sliding over it; returns {id: set of labels}."""
+    bg = _texture(3, shape=(120, 200))
+    occ = _texture(4, shape=(40, 40))
+    labels = {}
+    for k in range(frames):
+        img, covered = bg.copy(), np.zeros(bg.shape, bool)
+        x = -40 + 4 * k
+        if x + 40 > 0:
+            img[40:80, max(x, 0):x + 40] = occ[:, max(x, 0) - x:]
+            covered[40:80, max(x, 0):x + 40] = True
+        feats = tracker.step(img.astype(np.uint8))
+        ui = np.clip(np.rint(feats['u']).astype(int), 0, 199)
+        vi = np.clip(np.rint(feats['v']).astype(int), 0, 119)
+        for i, on in zip(feats['id'].tolist(), covered[vi, ui]):
+            labels.setdefault(i, set()).add(bool(on))
+    return labels
+
+
+def test_a_patch_that_becomes_occluded_is_dropped():
+    plain = _occlusion_run(KLTTracker(max_features=200, ncc_threshold=0.0))
+    assert sum(len(s) > 1 for s in plain.values()) >= 10  # the occluder drags tracks along
+    labels = _occlusion_run(KLTTracker(max_features=200))
+    impure = sum(len(s) > 1 for s in labels.values())
+    assert impure <= 1, impure
+    # Both surfaces keep being tracked: the occluder and the background.
+    assert sum(s == {True} for s in labels.values()) >= 10
+    assert sum(s == {False} for s in labels.values()) >= 100
+
+
+def test_smooth_rotation_keeps_long_tracks():
+    tex = _texture(7, shape=(240, 320))
+    tracker = KLTTracker(max_features=200)
+    centre = (159.5, 119.5)
+    first = tracker.step(tex.astype(np.uint8))
+    for k in range(1, 30):
+        m = cv2.getRotationMatrix2D(centre, 0.5 * k, 1.0)
+        feats = tracker.step(cv2.warpAffine(tex, m, (320, 240), flags=cv2.INTER_LINEAR,
+                                            borderMode=cv2.BORDER_REFLECT).astype(np.uint8))
+    # 15 degrees in 0.5 degree steps: the appearance reference follows, most tracks live on.
+    assert np.isin(first['id'], feats['id']).mean() > 0.6
+
+
+def test_merge_distance_drops_both_tracks_of_a_close_pair():
+    tex = _texture(8)
+    tracker = KLTTracker(max_features=150, min_features=1, min_distance=3.0, merge_distance=6.0)
+    feats = tracker.step(tex.astype(np.uint8))
+    p = np.stack([feats['u'], feats['v']], 1)
+    d = np.linalg.norm(p[:, None] - p[None], axis=2) + np.eye(len(p)) * 1e9
+    close = set(feats['id'][d.min(1) < 6.0].tolist())
+    assert close
+    after = set(tracker.step(_shifted(tex, 0.3, 0))['id'].tolist())
+    assert not (after & close)
+    assert after == set(feats['id'].tolist()) - close
+    assert tracker.n_merged_ == len(close)
+
+
+def test_ncc_patch_can_change_between_frames():
+    tex = _texture(9)
+    tracker = KLTTracker(max_features=100)
+    ids = tracker.step(_shifted(tex, 0, 0))['id']
+    tracker.ncc_patch = 7
+    again = tracker.step(_shifted(tex, 0.5, 0))['id']
+    assert np.isin(ids, again).mean() > 0.9

@@ -45,14 +45,23 @@ PARAMS = (
     Param('quality_level', 0.01, 'Shi-Tomasi corner quality relative to the best', range=(1e-6, 1.0)),
     Param('min_distance', 8.0, 'pixels between features', range=(0.0, 1000.0)),
     Param('block_size', 7, 'corner detector window (pixels)', range=(3, 31), check=_odd),
-    Param('win_size', 21, 'Lucas-Kanade window (pixels)', range=(5, 101), check=_odd),
+    Param('win_size', 15, 'Lucas-Kanade window (pixels); a small one stays on one surface',
+          range=(5, 101), check=_odd),
     Param('max_level', 3, 'pyramid levels above the image', range=(0, 8)),
     Param('fb_threshold', 1.0, 'forward-backward error above which a track is dropped (pixels)',
           range=(0.01, 100.0)),
     Param('sigma_floor', 0.1, 'smallest per-feature noise estimate (pixels)', range=(0.0, 100.0)),
+    Param('ncc_threshold', 0.8, 'drop a track whose patch correlates less than this with its '
+          'last verified appearance (0 = off)', range=(0.0, 1.0)),
+    Param('ncc_patch', 11, 'side of the appearance patch (pixels)', range=(3, 51), check=_odd),
+    Param('ncc_refresh', 10, 'frames between renewals of a track\'s verified appearance',
+          range=(1, 1000)),
+    Param('merge_distance', 0.0, 'drop both of two tracks closer than this (pixels, 0 = off)',
+          range=(0.0, 100.0)),
 )
 _KLT_PARAMS = ('max_features', 'min_features', 'quality_level', 'min_distance', 'block_size',
-               'win_size', 'max_level', 'fb_threshold', 'sigma_floor')
+               'win_size', 'max_level', 'fb_threshold', 'sigma_floor', 'ncc_threshold', 'ncc_patch',
+               'ncc_refresh', 'merge_distance')
 
 
 def _check_combination(values):

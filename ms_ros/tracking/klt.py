@@ -1,6 +1,7 @@
 """Pyramidal Lucas-Kanade feature tracker with persistent ids (plain class, OpenCV, no rclpy)."""
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from msg_conversions.clouds import FEATURE_DTYPE
 
@@ -17,12 +18,24 @@ class KLTTracker:
     corners (cv2.goodFeaturesToTrack) refill the set, away from existing
     tracks, when it falls below `min_features`. Ids are never reused in the
     tracker's lifetime, so a lost feature that is found again is a new track.
+
+    Purity checks retire a track whose surface point may have changed, so that
+    one id never follows two objects: feature monitoring (Shi & Tomasi 1994,
+    section 5) as the normalised cross-correlation of the `ncc_patch` square
+    patch against its appearance when last verified, at most `ncc_refresh`
+    frames ago (an occluder sliding over the point, a second spot crossing it,
+    or a corner that was a coincidence of two surfaces all change the patch);
+    and tracks closer than `merge_distance` pixels, which cannot both be right,
+    are both dropped. 0 turns either check off. The Lucas-Kanade window is 15
+    pixels rather than OpenCV's 21: a smaller window near an occluding edge or
+    between transparent spots is less often dominated by the other surface.
     """
 
     def __init__(self, max_features=300, min_features=None, quality_level=0.01,
-                 min_distance=8.0, block_size=7, win_size=21, max_level=3,
+                 min_distance=8.0, block_size=7, win_size=15, max_level=3,
                  fb_threshold=1.0, sigma_floor=0.1, sigma_smoothing=0.3,
-                 max_iterations=20, epsilon=0.03, border=2):
+                 max_iterations=20, epsilon=0.03, border=2,
+                 ncc_threshold=0.8, ncc_patch=11, ncc_refresh=10, merge_distance=0.0):
         self.max_features = int(max_features)
         self.min_features = int(0.8 * self.max_features if min_features is None else min_features)
         self.quality_level = float(quality_level)
@@ -36,6 +49,10 @@ class KLTTracker:
         self.max_iterations = int(max_iterations)
         self.epsilon = float(epsilon)
         self.border = float(border)
+        self.ncc_threshold = float(ncc_threshold)
+        self.ncc_patch = int(ncc_patch)
+        self.ncc_refresh = int(ncc_refresh)
+        self.merge_distance = float(merge_distance)
         self._next_id = 0
         self.reset()
 
@@ -46,15 +63,37 @@ class KLTTracker:
         self._pts = np.empty((0, 2), np.float32)
         self._ids = np.empty(0, np.uint32)
         self._sigma = np.empty(0, np.float32)
+        self._ref = None  # (N, P*P) reference patches, sized lazily (ncc_patch may change)
+        self._age = np.empty(0, np.int64)
         self.n_lost_ = 0
+        self.n_dissimilar_ = 0
+        self.n_merged_ = 0
         self.n_detected_ = 0
 
     @property
     def n_features(self):
         return int(self._ids.size)
 
+    def _patches(self, gray, pts):
+        """Zero-mean, unit-norm (N, P*P) patches around sub-pixel pts: one remap for all of them."""
+        p = self.ncc_patch
+        n = pts.shape[0]
+        if n == 0:
+            return np.empty((0, p * p), np.float32)
+        g = np.arange(p, dtype=np.float32) - 0.5 * (p - 1)
+        mx = np.broadcast_to(pts[:, 0, None, None] + g[None, None, :], (n, p, p))
+        my = np.broadcast_to(pts[:, 1, None, None] + g[None, :, None], (n, p, p))
+        a = cv2.remap(gray, np.ascontiguousarray(mx).reshape(n * p, p),
+                      np.ascontiguousarray(my).reshape(n * p, p), cv2.INTER_LINEAR,
+                      borderMode=cv2.BORDER_REPLICATE)
+        a = a.reshape(n, p * p).astype(np.float32)
+        a -= a.mean(axis=1, keepdims=True)
+        # A flat patch has no appearance to check: its NCC is 0 and it fails any positive threshold.
+        a /= np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-3)
+        return a
+
     def _track(self, pyr):
-        """Forward-backward LK from the previous frame to this one; returns the survivors."""
+        """Forward-backward LK from the previous frame to this one, then the purity checks."""
         win = (self.win_size, self.win_size)
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, self.max_iterations, self.epsilon)
         p0 = self._pts.reshape(-1, 1, 2)
@@ -70,23 +109,48 @@ class KLTTracker:
         b = self.border
         ok = ((st1.ravel() == 1) & (st2.ravel() == 1) & (fb < self.fb_threshold)
               & (p1[:, 0] >= b) & (p1[:, 1] >= b) & (p1[:, 0] <= w - 1 - b) & (p1[:, 1] <= h - 1 - b))
+        n_lk = int(np.count_nonzero(ok))
+        age = self._age + 1
+        ref = self._ref
+        if self.ncc_threshold > 0 and np.any(ok):
+            cur = self._patches(pyr, p1[ok])
+            keep = np.einsum('ij,ij->i', cur, ref[ok]) >= self.ncc_threshold
+            # Renew the reference of verified tracks every ncc_refresh frames: slow, smooth
+            # appearance change (rotation, foreshortening) passes, a new surface does not.
+            renew = keep & (age[ok] % max(self.ncc_refresh, 1) == 0)
+            ref = ref.copy()
+            ref[np.flatnonzero(ok)[renew]] = cur[renew]
+            ok[np.flatnonzero(ok)[~keep]] = False
+        self.n_dissimilar_ = n_lk - int(np.count_nonzero(ok))
+        n_checked = int(np.count_nonzero(ok))
+        if self.merge_distance > 0 and n_checked > 1:
+            idx = np.flatnonzero(ok)
+            pairs = cKDTree(p1[idx]).query_pairs(self.merge_distance, output_type='ndarray')
+            ok[idx[pairs.ravel()]] = False
+        self.n_merged_ = n_checked - int(np.count_nonzero(ok))
         # Half the round-trip error estimates one leg's error; the LK residual (mean absolute
         # grey-level difference in the window) adds texture-dependent noise, ~1 px per 50 levels.
-        inst = np.sqrt((0.5 * fb) ** 2 + (err1.ravel() / 50.0) ** 2)
+        inst = np.sqrt((0.5 * fb[ok]) ** 2 + (err1.ravel()[ok] / 50.0) ** 2)
         a = self.sigma_smoothing
-        sigma = (1.0 - a) * self._sigma + a * inst
+        sigma = (1.0 - a) * self._sigma[ok] + a * inst
         self.n_lost_ = int(np.count_nonzero(~ok))
-        return p1[ok], self._ids[ok], np.maximum(sigma[ok], self.sigma_floor).astype(np.float32)
+        return (p1[ok], self._ids[ok], np.maximum(sigma, self.sigma_floor).astype(np.float32),
+                ref[ok], age[ok])
 
     def _detect(self, gray, pts):
         """New Shi-Tomasi corners at least min_distance from every existing track."""
         want = self.max_features - pts.shape[0]
         if want <= 0:
             return np.empty((0, 2), np.float32)
-        mask = np.full(gray.shape, 255, np.uint8)
+        h, w = gray.shape
         r = max(1, int(round(self.min_distance)))
-        for u, v in np.round(pts).astype(np.int32):
-            cv2.circle(mask, (int(u), int(v)), r, 0, -1)
+        # Discs around the tracks by dilating their pixels (no per-feature drawing).
+        taken = np.zeros(gray.shape, np.uint8)
+        ij = np.round(pts).astype(np.int64)
+        inside = (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)
+        taken[ij[inside, 1], ij[inside, 0]] = 255
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        mask = cv2.bitwise_not(cv2.dilate(taken, disc))
         b = int(np.ceil(self.border))
         if b > 0:
             mask[:b, :] = 0
@@ -105,23 +169,30 @@ class KLTTracker:
         if gray.shape != self._shape:
             self.reset()
             self._shape = gray.shape
+        if self._ref is None or self._ref.shape[1] != self.ncc_patch ** 2:
+            # First frame, or ncc_patch changed at runtime: verify against this frame from now on.
+            self._ref = self._patches(gray if self._prev is None else self._prev, self._pts)
         pyr = gray
+        self.n_lost_ = self.n_dissimilar_ = self.n_merged_ = 0
         if self._prev is not None and self._pts.shape[0]:
-            pts, ids, sigma = self._track(pyr)
+            pts, ids, sigma, ref, age = self._track(pyr)
         else:
-            pts, ids, sigma = self._pts, self._ids, self._sigma
+            pts, ids, sigma, ref, age = self._pts, self._ids, self._sigma, self._ref, self._age
         self.n_detected_ = 0
         if pts.shape[0] < self.min_features:
-            new = self._detect(gray, pts)
+            new = self._detect(gray, pts).astype(np.float32)
             n = new.shape[0]
             if self._next_id + n > _MAX_ID:
                 raise OverflowError('KLTTracker ran out of uint32 feature ids')
-            pts = np.concatenate([pts, new.astype(np.float32)])
+            pts = np.concatenate([pts, new])
             ids = np.concatenate([ids, np.arange(self._next_id, self._next_id + n, dtype=np.uint32)])
             sigma = np.concatenate([sigma, np.full(n, max(self.sigma_floor, 0.5), np.float32)])
+            ref = np.concatenate([ref, self._patches(gray, new)])
+            age = np.concatenate([age, np.zeros(n, np.int64)])
             self._next_id += n
             self.n_detected_ = n
         self._prev, self._pts, self._ids, self._sigma = pyr, pts, ids, sigma
+        self._ref, self._age = ref, age
         out = np.empty(ids.size, FEATURE_DTYPE)
         out['id'] = ids
         out['u'] = pts[:, 0]
