@@ -37,6 +37,8 @@ segmentation_node:
     order_persistence: 5                  # model order: frames a change must persist
     order_noise_floor: 0.3                # model order: pixel noise assumed at least
     order_coherence: 2.0                  # model order: worst group residual, noise units
+    order_split_ratio: 3.0                # model order: perspective guard on new objects, 0 = off
+    order_split_gate: 3.0                 # model order: split gain a group needs to be compared
     compute_poses: true
     camera_model: weak-perspective   # or orthographic: the affine camera of the poses
     background_fit: process               # process | thread | off: where the batch fit runs

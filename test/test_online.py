@@ -7,7 +7,7 @@ import threadpoolctl
 from scipy.spatial.transform import Rotation
 
 from ms_ros.core.metrics import misclassification
-from ms_ros.core.online import OnlineSegmenter
+from ms_ros.core.online import OnlineSegmenter, _split_gains
 
 # Multithreaded BLAS on small matrices is ten times slower on a busy machine.
 threadpoolctl.threadpool_limits(1)
@@ -274,6 +274,8 @@ def test_parameters_are_checked():
         OnlineSegmenter(F=10, min_frames=20)
     with pytest.raises(ValueError, match='run_every'):
         OnlineSegmenter(run_every=0)
+    with pytest.raises(ValueError, match='order_split_ratio'):
+        OnlineSegmenter(order_split_ratio=-1.0)
 
 
 def test_sim_segments_a_scene_with_objects_entering_and_leaving():
@@ -336,3 +338,27 @@ def test_first_fit_starts_in_the_background_before_labels_are_due(mode):
         assert out is not None and (out.labels >= 0).mean() > 0.9
     finally:
         seg.close()
+
+
+def _rigid_tracks(rng, depth, focal, frames=20, points=120, sigma=0.5):
+    """2F x P measurement matrix (eq. 1) of one rotating, translating box through a pinhole camera."""
+    pts = rng.uniform(-1, 1, size=(points, 3))
+    uv = []
+    for t in range(frames):
+        R = Rotation.from_rotvec([0.02 * t, 0.03 * t, 0.01 * t]).as_matrix()
+        Xc = pts @ R.T + [0.05 * t, 0.0, depth]
+        uv.append(focal * Xc[:, :2] / Xc[:, 2:3])
+    uv = np.array(uv) + rng.normal(scale=sigma, size=(frames, points, 2))
+    return np.concatenate([uv[..., 0], uv[..., 1]], axis=0)
+
+
+@pytest.mark.parametrize('depth, low, high', [(1000.0, 0.0, 4.0), (4.0, 30.0, np.inf)])
+def test_split_gain_is_noise_for_an_affine_body_and_large_under_perspective(depth, low, high):
+    # Far away the affine camera fits the body: splitting it gains what noise gives (about 2 in
+    # units of one more subspace fitted to noise); close up (depth 2 box widths) it gains a lot.
+    rng = np.random.default_rng(1)
+    W = _rigid_tracks(rng, depth, focal=100.0 * depth)
+    gain = _split_gains(W, np.zeros(W.shape[1], np.int64), 1)[0] / (4 * W.shape[0] * 0.5 ** 2)
+    assert low <= gain <= high, gain
+    # Only the groups asked for are split.
+    assert _split_gains(W, np.zeros(W.shape[1], np.int64), 1, groups=[])[0] == 0.0

@@ -14,12 +14,12 @@ threadpoolctl.threadpool_limits(1)
 FRAMES = 60
 
 
-def replay(name, seed, frames=FRAMES, **params):
+def replay(name, seed, frames=FRAMES, size=(320, 240), **params):
     """Scores (score_replay) of the ideal tracker's features of a scene fed through OnlineSegmenter.
 
-    The features are those of `ms-synth NAME --features --width 320 --height 240` (same rng).
+    The features are those of `ms-synth NAME --features --width W --height H` (same rng).
     """
-    scene = build_scene(name, seed=seed, width=320, height=240)
+    scene = build_scene(name, seed=seed, width=size[0], height=size[1])
     tracks = FeatureTracks(scene, np.random.default_rng([scene.seed, 0xFEA7]))
     seg = OnlineSegmenter(background='off', compute_poses=False, **params)
     out = []
@@ -53,3 +53,16 @@ def test_given_n_bypasses_order_logic():
     scores, seg = replay('three-bodies', 3, frames=30, n_objects=3)
     assert seg.model_order is None
     assert scores['misclassification'] <= 0.05
+
+
+def test_perspective_body_is_not_split_into_two_objects():
+    # Close to a pinhole camera one box gains from a split as a new object would; it gains no
+    # more than splitting the other box does, so the online order stays at two (issue #6).
+    scores, seg = replay('perspective-closeup', 7, size=(640, 480))
+    assert scores['misclassification'] <= 0.10, scores['misclassification']
+    assert scores['id_switches'] <= 2
+    assert seg.model_order == 2
+    # Without that comparison the split is adopted early and kept.
+    scores, seg = replay('perspective-closeup', 7, size=(640, 480), order_split_ratio=0.0)
+    assert scores['misclassification'] >= 0.15
+    assert seg.model_order == 3

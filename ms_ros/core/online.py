@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ms_ros.core import ksubspaces
+from ms_ros.core import ksubspaces, subspace
 from ms_ros.core.association import ObjectAssociator
 from ms_ros.core.fit_process import FitProcess
 from ms_ros.core.pose_tracking import (CAMERA_MODELS, RotationChains, newest_pose, shape_model, window_motion,
@@ -84,10 +84,12 @@ def _refined(labels, Xs):
 
 
 def _order_candidates(seg, Xs, sigma=None):
-    """{k: (labels (N,), mean squared subspace distance, silhouette, (k,) per-group distances)}.
+    """{k: (labels, mean squared subspace distance, silhouette, (k,) group distances, (k,) split gains)}.
 
     One entry per object count the fit tried, and 'noise': the squared distance the tracker's
     sigma alone gives a trajectory of the window (2T sigma^2, median sigma; 0 if unknown).
+    Split gains (_split_gains): of the groups that the step from k - 1 objects leaves whole,
+    None for the smallest k or when no group is split in two.
 
     Only from a segmenter that estimated n and exposes candidates_ and residuals_ (sim); None
     otherwise. The online layer chooses the model order from these over successive windows.
@@ -100,13 +102,19 @@ def _order_candidates(seg, Xs, sigma=None):
     W = np.concatenate([Xs[..., 0], Xs[..., 1]], axis=0)          # 2T x N, eq. 1
     complete = np.isfinite(W).all()
     out = {}
-    for k, cand in cands.items():
+    for k, cand in sorted(cands.items()):
         labels = np.asarray(cand[1], np.int64)
         if k in rss and labels.shape == (N,) and np.isfinite(cand[0]):
             if complete:
                 labels = ksubspaces.refine_if_better(W, labels, int(k), d=min(3, W.shape[0] - 1))
+            splits = None
+            if complete and k - 1 in out:
+                # Only the groups that the step from k - 1 objects leaves whole are compared.
+                parent, parent_of = _split_parent(out[k - 1][0], labels, int(k))
+                if parent is not None:
+                    splits = _split_gains(W, labels, int(k), groups=np.flatnonzero(parent_of != parent))
             out[int(k)] = (labels, float(rss[k]), float(cand[0]),
-                           _group_residuals(W, labels, k) if complete else None)
+                           _group_residuals(W, labels, k) if complete else None, splits)
     if not out:
         return None
     out['noise'] = 0.0 if sigma is None else float(2 * Xs.shape[0] * np.median(sigma) ** 2)
@@ -122,6 +130,63 @@ def _group_residuals(W, labels, k):
             continue
         s = np.linalg.svd(Wg - Wg.mean(axis=1, keepdims=True), compute_uv=False)
         out[g] = float(np.sum(s[3:] ** 2) / Wg.shape[1])
+    return out
+
+
+def _split_parent(coarse, fine, k):
+    """(parent, parent_of): the coarse group that the k-group fine labelling splits in two (None if
+    none does) and the coarse group holding most of each fine group's members."""
+    keep = (coarse >= 0) & (fine >= 0)
+    table = np.zeros((k - 1, k), np.int64)
+    np.add.at(table, (coarse[keep], fine[keep]), 1)
+    parent_of = table.argmax(axis=0)
+    parents, counts = np.unique(parent_of, return_counts=True)
+    if not (counts == 2).any():
+        return None, parent_of
+    return int(parents[np.argmax(counts)]), parent_of
+
+
+def _split_gains(W, labels, k, d=3, n_iter=3, groups=None):
+    """(k,) drop of each group's total squared subspace distance when the group alone is split in two.
+
+    The split is K-subspaces (as in ms_ros.core.ksubspaces) from two starts: the halves of the
+    image along the group's long axis, and the sign of the group's first residual direction. A
+    rigid body that the affine camera fits leaves only noise to gain; under strong perspective a
+    body gains from a split too, and by as much as a wrong split of another body (see
+    OnlineSegmenter._mismatch_split). groups: only these groups (the others stay 0).
+    """
+    out = np.zeros(k)
+    T = W.shape[0] // 2
+    for g in range(k) if groups is None else groups:
+        Wg = W[:, labels == g]
+        if Wg.shape[1] < 2 * (d + 2) + 2:
+            continue
+        C = Wg - Wg.mean(axis=1, keepdims=True)
+        _, s, Vt = np.linalg.svd(C, full_matrices=False)
+        base = float(np.sum(s[d:] ** 2))
+        uv = np.column_stack([Wg[T - 1], Wg[-1]])                 # newest frame (u, v)
+        uv = uv - uv.mean(axis=0)
+        starts = [uv @ np.linalg.svd(uv, full_matrices=False)[2][0]]
+        if Vt.shape[0] > d:
+            starts.append(Vt[d])
+        for score in starts:
+            side = score > np.median(score)
+            for _ in range(n_iter):
+                if min(np.count_nonzero(side), np.count_nonzero(~side)) < _MIN_MEMBERS:
+                    break
+                dist = []
+                for half in (~side, side):
+                    mean = Wg[:, half].mean(axis=1, keepdims=True)
+                    C = Wg[:, half] - mean
+                    U = subspace.top_eigenvectors(C @ C.T, d)       # from the 2T x 2T scatter
+                    R = Wg - mean
+                    dist.append(np.sum(R ** 2, axis=0) - np.sum((U.T @ R) ** 2, axis=0))
+                total = float(np.where(side, dist[1], dist[0]).sum())
+                out[g] = max(out[g], base - total)
+                new = dist[1] < dist[0]
+                if np.array_equal(new, side):
+                    break
+                side = new
     return out
 
 
@@ -156,13 +221,15 @@ class OnlineSegmenter:
                  spatial_neighbours=5, compute_poses=True, background=False, segmenter_factory=None,
                  camera_model='weak-perspective', warm_start=True, order_gain=3.0,
                  order_persistence=5, order_min_fraction=0.03, order_silhouette_drop=0.25,
-                 order_coherence=2.0, order_noise_floor=0.3):
+                 order_coherence=2.0, order_noise_floor=0.3, order_split_ratio=3.0, order_split_gate=3.0):
         if int(min_frames) < 2 or int(min_frames) > int(F):
             raise ValueError(f'min_frames must lie in [2, F={F}], got {min_frames}')
         if int(min_track_frames) < 2 or int(min_track_frames) > int(F):
             raise ValueError(f'min_track_frames must lie in [2, F={F}], got {min_track_frames}')
         if int(run_every) < 1:
             raise ValueError(f'run_every must be >= 1, got {run_every}')
+        if not float(order_split_ratio) >= 0:
+            raise ValueError(f'order_split_ratio must be >= 0 (0 = off), got {order_split_ratio}')
         self.method = method
         self.F = int(F)
         self.run_every = int(run_every)
@@ -209,6 +276,8 @@ class OnlineSegmenter:
         self.order_silhouette_drop = float(order_silhouette_drop)
         self.order_coherence = float(order_coherence)
         self.order_noise_floor = float(order_noise_floor)
+        self.order_split_ratio = float(order_split_ratio)
+        self.order_split_gate = float(order_split_gate)
         self._frames = 0                           # frames processed (persistence is in frames)
         self.window = SlidingWindow(self.F)
         self.associator = ObjectAssociator(min_overlap=min_overlap, memory=id_memory)
@@ -227,6 +296,7 @@ class OnlineSegmenter:
         self._segment_seconds = 0.0
         self._order = None                         # object count kept across fits (None = none yet)
         self._order_vote = (None, 0, 0)            # (proposed count, successive fits, first frame)
+        self._confirmed = 0                        # object count last reached on strong evidence
         self._order_since = 0                      # frame of the first model
         if hasattr(self, 'pose_chains'):
             self.pose_chains.reset()
@@ -401,10 +471,12 @@ class OnlineSegmenter:
         min_group = self._min_group(N)
         gains = {}                             # k -> gain of k + 1 objects over k (0: not valid)
         raw = {}                               # the same without the size and silhouette checks
+        checked = {}                           # raw, 0 where the split looks like model mismatch
+        settled = self._order is not None and self._frames > self._order_since + self.order_persistence
         for k in sorted(orders):
             if k + 1 not in orders:
                 continue
-            labels, rss, sil, groups = orders[k + 1]
+            labels, rss, sil, groups = orders[k + 1][:4]
             sizes = np.bincount(labels[labels >= 0], minlength=k + 1)
             valid = sizes.min() >= min_group and sil >= orders[k][2] - self.order_silhouette_drop
             if groups is not None:
@@ -412,6 +484,12 @@ class OnlineSegmenter:
                 # tracks (occlusion edges, drifting corners) does not, however much it gains.
                 valid = valid and groups.max() <= self.order_coherence * floor
             raw[k] = N * (orders[k][1] - rss) / (4.0 * max(floor, 1e-12))
+            checked[k] = raw[k]
+            if self._mismatch_split(orders[k], orders[k + 1], raw[k] * 4.0 * max(floor, 1e-12), floor):
+                # Model mismatch rather than an object: it neither adds nor keeps one once the
+                # order has settled (during the first frames of a model the window decides).
+                checked[k] = min(raw[k], 0.0)
+                valid = valid and not settled
             gains[k] = raw[k] if valid else 0.0
         k, strong = min(orders), False
         # The first model has no history to confirm it: it asks for more evidence.
@@ -419,7 +497,35 @@ class OnlineSegmenter:
         while gains.get(k, 0.0) >= bar:
             strong = gains[k] >= 4.0 * self.order_gain
             k += 1
-        return k, strong, gains, raw
+        if strong:
+            # Objects added on strong evidence are kept on the plain residual gain (below).
+            self._confirmed = max(self._confirmed, k)
+        return k, strong, gains, raw, checked
+
+    def _mismatch_split(self, coarse, fine, drop, floor):
+        """Whether going from the coarse to the fine labelling splits a body only as model mismatch does.
+
+        Under strong perspective the affine model leaves structure in every rigid body, so any
+        of them gains from a split. The fine labelling splits one coarse group (the parent);
+        the split must lower the parent's distance per member `order_split_ratio` times more
+        than splitting any other group would lower its own (that group's split gain counts
+        only when it passes order_split_gate, in the gain units of _window_order: noise alone
+        gives about 2). drop: total squared distance the fine labelling gains.
+        """
+        splits = fine[4] if len(fine) > 4 else None
+        if splits is None or self.order_split_ratio <= 0:
+            return False
+        k = splits.size
+        a, b = coarse[0], fine[0]
+        parent, parent_of = _split_parent(a, b, k)
+        if parent is None:
+            return False
+        n_parent = max(int(np.count_nonzero(a == parent)), 1)
+        sizes = np.maximum(np.bincount(b[b >= 0], minlength=k), 1)
+        others = (parent_of != parent) & (splits >= self.order_split_gate * 4.0 * floor)
+        if not others.any():
+            return False
+        return drop / n_parent < self.order_split_ratio * np.max(splits[others] / sizes[others])
 
     def _min_group(self, N):
         """Fewest features a group needs to count as an object in the model-order decision."""
@@ -442,7 +548,8 @@ class OnlineSegmenter:
         orders = dict(orders)
         N = labels.size
         n_fit = int(np.unique(labels[labels >= 0]).size)
-        k_w, strong, gains, raw = (n_fit, False, {}, {}) if n_fit <= 1 else self._window_order(orders, N, T)
+        k_w, strong, gains, raw, checked = ((n_fit, False, {}, {}, {}) if n_fit <= 1
+                                            else self._window_order(orders, N, T))
         if self._order is not None and n_fit > k_w:
             # The batch segmenter's own choice (subspace silhouette and residual ratio) is
             # evidence too: an entering object with few tracks gains little residual yet.
@@ -452,9 +559,11 @@ class OnlineSegmenter:
             if in_view < self._order:
                 # An object left the view: fewer objects at once (but never below the window's).
                 k_w, strong = max(k_w, in_view), True
-            elif all(raw.get(k, 0.0) >= self.order_gain for k in range(k_w, self._order)):
+            elif all((raw if k < self._confirmed else checked).get(k, 0.0) >= self.order_gain
+                     for k in range(k_w, self._order)):
                 # Every object is still in view (a leaving one with few features left) and
-                # still explains its features better than merging it: keep them all.
+                # still explains its features better than merging it: keep them all (an object
+                # never confirmed by strong evidence only while its split is not model mismatch).
                 k_w = self._order
         if self._order is not None and k_w > self._order + 1:
             # One object at a time: each added object has to earn its own persistence.
@@ -475,6 +584,7 @@ class OnlineSegmenter:
             if lasted or strong or gone:
                 self._order, count = k_w, 0
             self._order_vote = (k_w, count, first)
+        self._confirmed = min(self._confirmed, self._order)
         if self._order == n_fit or self._order not in orders:
             return labels
         return orders[self._order][0]

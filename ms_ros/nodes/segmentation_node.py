@@ -82,6 +82,10 @@ PARAMS = (
     Param('order_noise_floor', 0.3, 'model order: pixel noise assumed at least', range=(0.01, 100.0)),
     Param('order_coherence', 2.0, 'model order: worst group residual allowed, in noise units',
           range=(1.0, 1000.0)),
+    Param('order_split_ratio', 3.0, 'model order: a new object must cut its parent group this many times more '
+          'than splitting an affine-fitting object would (perspective guard), 0 = off', range=(0.0, 1000.0)),
+    Param('order_split_gate', 3.0, 'model order: split gain a group needs to count in that comparison',
+          range=(0.0, 1000.0)),
     Param('compute_poses', True, 'estimate per-object rotation and translation'),
     Param('camera_model', 'weak-perspective', 'affine camera model of the per-object poses',
           choices=('orthographic', 'weak-perspective')),
@@ -96,7 +100,8 @@ PARAMS = (
 _SEGMENTER_KEYS = ('method', 'segmenter_params', 'window_frames', 'run_every', 'min_frames', 'min_track_frames',
                    'coverage', 'n_objects', 'min_assign_frames', 'assign_threshold', 'spatial_neighbours',
                    'min_overlap', 'id_memory', 'compute_poses', 'camera_model', 'background_fit',
-                   'order_gain', 'order_persistence', 'order_noise_floor', 'order_coherence')
+                   'order_gain', 'order_persistence', 'order_noise_floor', 'order_coherence',
+                   'order_split_ratio', 'order_split_gate')
 
 
 def make_online_segmenter(values):
@@ -111,6 +116,7 @@ def make_online_segmenter(values):
         min_overlap=values['min_overlap'], id_memory=values['id_memory'],
         order_gain=values['order_gain'], order_persistence=values['order_persistence'],
         order_noise_floor=values['order_noise_floor'], order_coherence=values['order_coherence'],
+        order_split_ratio=values['order_split_ratio'], order_split_gate=values['order_split_gate'],
         compute_poses=values['compute_poses'], camera_model=values['camera_model'],
         background=values['background_fit'])
 
