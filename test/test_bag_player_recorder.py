@@ -190,6 +190,32 @@ def test_rate_one_plays_in_real_time(ctx, tmp_path):
     player.destroy_node()
 
 
+def test_real_time_player_sleeps_until_each_message_is_due(ctx, tmp_path):
+    """At rate > 0 the timer wakes about once per bag timestamp, never ahead of a message."""
+    src = tmp_path / 'src'
+    _write_bag(src)
+    player = BagPlayer(context=ctx, parameter_overrides=[
+        Parameter('bag', value=str(src)), Parameter('rate', value=1.0),
+        Parameter('publish_clock', value=False)])
+    sent = []
+    player.on_frame = lambda stamp, wall: sent.append((stamp, wall))
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(player)
+    wakes = 0
+    t0 = time.monotonic()
+    player.start()
+    while not player.done and time.monotonic() - t0 < 5.0:
+        ex.spin_once(timeout_sec=0.2)
+        wakes += 1
+    assert player.done and [s for s, _ in sent] == [T0 + k * 50_000_000 for k in range(N_FRAMES)]
+    early = [(w - t0) - (s - T0) * 1e-9 for s, w in sent]
+    assert min(early) > -0.001            # nothing goes out before it is due
+    assert np.median(early) < 0.02        # nor much after, on a busy machine
+    # Twelve timestamps (images one ns before their labels): a 2 ms polling timer woke ~280 times.
+    assert wakes < 4 * 2 * N_FRAMES
+    player.destroy_node()
+
+
 def test_in_flight_window_and_timeout(ctx, tmp_path):
     """max_in_flight frames go out ahead; an unanswered frame is given up after ack_timeout."""
     src = tmp_path / 'src'

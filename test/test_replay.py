@@ -231,6 +231,26 @@ def test_replay_image_bag_json(capsys, tmp_path, repo_root):
     pose = res['pose_error_deg']
     assert pose['lag'] == 30 and pose['n'] > 0 and pose['median'] < 5
     assert [o['true'] for o in pose['per_object']] == [0, 1]
+    # Scored from the messages as they were recorded: the same as from the bag (true masks).
+    assert replay.score_recording(out) == _scored(res)
+
+
+def _scored(res):
+    """The part of a replay result that score_recording computes."""
+    run = {'bag', 'out', 'frames', 'frame_topic', 'seconds', 'fps', 'latency_ms', 'ack_timeouts',
+           'recorded', 'segmenter', 'bag_error'}
+    return {k: v for k, v in res.items() if k not in run}
+
+
+@pytest.mark.skipif(not HAVE_SEGMENTER, reason='ms_ros.nodes.segmentation_node not available yet')
+def test_replay_on_the_single_threaded_executor_one_frame_at_a_time(capsys, tmp_path, repo_root):
+    """The earlier configuration (rclpy's SingleThreadedExecutor, one frame in flight) still works."""
+    res, out = _replay_json(capsys, tmp_path, repo_root / 'bags' / 'three_bodies_features',
+                            '--executor', 'single', '--max-in-flight', '1')
+    assert res['frames'] == 90 and res['ack_timeouts'] == 0
+    assert res['recorded']['/segmentation/labels'] == 90 - 8 + 1
+    assert 0 <= res['misclassification'] < 0.67
+    assert replay.score_recording(out) == _scored(res)
 
 
 @pytest.mark.skipif(not HAVE_SEGMENTER, reason='ms_ros.nodes.segmentation_node not available yet')

@@ -7,6 +7,7 @@ so by default each message is re-encoded once through rosbags' serializer,
 which zero-fills padding: the same messages then give the same bag bytes.
 """
 import functools
+import threading
 from pathlib import Path
 
 try:
@@ -45,6 +46,11 @@ def _typestore():
     if _TYPESTORE is None:
         _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
     return _TYPESTORE
+
+
+def preload_typestore():
+    """Build the ROS 2 Jazzy typestore in a daemon thread now (importing it takes ~0.1 s)."""
+    threading.Thread(target=_typestore, name='ms_ros_typestore', daemon=True).start()
 
 
 def normalise_msgtype(msgtype):

@@ -3,8 +3,8 @@
     ms-replay BAG [--out OUT] [--params YAML] [--rate R] [--image-topic T] [--json]
 
 Player, tracker, segmenter and recorder run in this one process on one
-executor, talking over real DDS, on the bag's clock (/clock from the player,
-use_sim_time for the rest).
+executor (rclpy's EventsExecutor), talking over real DDS, on the bag's clock
+(/clock from the player, use_sim_time for the rest).
 """
 import argparse
 import json
@@ -30,6 +30,9 @@ OUTPUT_TOPICS = {
 LABELS_TOPIC = '/segmentation/labels'
 POSES_TOPIC = '/segmentation/poses'
 FEATURES_TOPIC = '/features'
+# What score_recording reads: the pipeline's answers and the bag's ground truth.
+SCORE_TOPICS = (LABELS_TOPIC, POSES_TOPIC, '/ground_truth/mask', '/ground_truth/labels',
+                '/ground_truth/poses')
 # Wall-clock limits: discovery on a loaded machine, and the tail after the last frame.
 CONNECT_TIMEOUT_S = 10.0
 DRAIN_TIMEOUT_S = 3.0
@@ -63,14 +66,19 @@ def parse_args(argv=None):
                    'apart from a live robot or a second replay on this host')
     # Lag of the relative-rotation pose score: the node's default window (DESIGN.md acceptance).
     p.add_argument('--pose-lag', type=int, default=30, help=argparse.SUPPRESS)
-    # Frames ahead of the pipeline at --rate 0; 1 measured fastest on two busy cores.
-    p.add_argument('--max-in-flight', type=int, default=1, help=argparse.SUPPRESS)
+    # Frames ahead of the pipeline at --rate 0 (default: 2 for an image bag, where the tracker
+    # then works on the next frame while the segmenter labels this one, 10-15 % faster than 1;
+    # 1 for a feature bag, where a second frame would only wait in the segmenter's queue).
+    p.add_argument('--max-in-flight', type=int, help=argparse.SUPPRESS)
+    # rclpy's executor, for comparisons (events: rclpy.experimental.EventsExecutor).
+    p.add_argument('--executor', choices=('events', 'single'), default='events',
+                   help=argparse.SUPPRESS)
     # The tracking half alone (benchmarks, or a bag for another segmenter).
     p.add_argument('--no-segmenter', action='store_true', help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if not (args.rate >= 0 and math.isfinite(args.rate)):
         p.error(f'--rate must be >= 0, not {args.rate}')
-    if not 1 <= args.max_in_flight <= 100 or args.pose_lag < 1:
+    if not 1 <= (args.max_in_flight or 1) <= 100 or args.pose_lag < 1:
         p.error('--max-in-flight must be in 1..100 and --pose-lag >= 1')
     return args
 
@@ -152,10 +160,23 @@ def _wait_connected(executor, nodes, deadline):
     return connected()
 
 
-def _report_finished_frames(segmenter, player):
+def _events_executor(context):
+    """rclpy.experimental.EventsExecutor, without its faulthandler.enable() (fails on a captured stderr).
+
+    Ready entities come as events, handled in C++: no wait set rebuilt in Python for each
+    callback, which on two busy cores was about a tenth of the replay's CPU time.
+    """
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+    executor = rclpy_implementation.EventsExecutor(context)
+    context.on_shutdown(executor.wake)  # as the rclpy.experimental wrapper does
+    return executor
+
+
+def _report_finished_frames(segmenter, player, executor):
     """Acknowledge each frame to the player once the segmenter's worker has processed it.
 
-    The worker runs in its own thread; a guard condition hands the stamps to the executor thread.
+    The worker runs in its own thread; executor.create_task (thread-safe, in both executors)
+    hands the stamps to the executor thread.
     """
     import collections
     done = collections.deque()
@@ -166,12 +187,11 @@ def _report_finished_frames(segmenter, player):
             return process(stamp, *rest)
         finally:
             done.append(stamp)
-            guard.trigger()
+            executor.create_task(deliver)
 
     def deliver():
         while done:
             player.acknowledge(done.popleft())
-    guard = segmenter.create_guard_condition(deliver)
     segmenter.process = process_and_report
 
 
@@ -194,12 +214,14 @@ def run(args):
 
 
 def _replay(args, reader, frame, frame_type, n_frames, out):
-    result = _run_nodes(args, reader, frame, frame_type, n_frames, out)
-    result.update(score_recording(out, args.pose_lag))
+    # What the scores need is kept as it is recorded: no second reading of the bag.
+    recorded = {t: [] for t in SCORE_TOPICS}
+    result = _run_nodes(args, reader, frame, frame_type, n_frames, out, recorded)
+    result.update(score_messages(recorded, args.pose_lag))
     return result
 
 
-def _run_nodes(args, reader, frame, frame_type, n_frames, out):
+def _run_nodes(args, reader, frame, frame_type, n_frames, out, recorded=None):
     """Player, tracker, segmenter and recorder on one executor; returns the run's result dict."""
     import rclpy
     from rclpy.exceptions import ParameterException
@@ -222,6 +244,12 @@ def _run_nodes(args, reader, frame, frame_type, n_frames, out):
     domain = {} if args.domain_id is None else {'domain_id': args.domain_id}
     rclpy.init(args=['ms-replay', *ros_args], context=context, **domain)
     nodes = []
+    try:
+        executor = (_events_executor(context) if args.executor == 'events'
+                    else SingleThreadedExecutor(context=context))
+    except BaseException:
+        context.try_shutdown()
+        raise
 
     def make(factory, **kwargs):
         # No parameter services inside ms-replay: six fewer entities per node in every wait set.
@@ -249,7 +277,7 @@ def _run_nodes(args, reader, frame, frame_type, n_frames, out):
             Parameter('image_topic', value=frame), Parameter('autostart', value=False),
             Parameter('ack_topics', value=main_acks or ['']),
             Parameter('ack_timeout', value=ACK_TIMEOUT_S),
-            Parameter('max_in_flight', value=args.max_in_flight)])
+            Parameter('max_in_flight', value=args.max_in_flight or (2 if images else 1))])
         if images:
             make(TrackerNode, parameter_overrides=sim + [
                 Parameter('image_topic', value=frame),
@@ -257,7 +285,8 @@ def _run_nodes(args, reader, frame, frame_type, n_frames, out):
                 Parameter('image_qos', value='reliable'),
                 Parameter('image_queue_depth', value=10)])
         if segmenting:
-            _report_finished_frames(make(SegmentationNode, parameter_overrides=sim), player)
+            _report_finished_frames(make(SegmentationNode, parameter_overrides=sim), player,
+                                    executor)
         recorder = make(BagRecorder, parameter_overrides=sim + [
             Parameter('output', value=str(out)), Parameter('discovery_period', value=3600.0),
             # Fastest zstd: the recording must not slow the pipeline down.
@@ -269,13 +298,18 @@ def _run_nodes(args, reader, frame, frame_type, n_frames, out):
         # Inputs go straight from the player into the recording (byte-identical, no second copy
         # over DDS); outputs arrive through the recorder's subscriptions.
         player.on_published = lambda t, ty, ts, raw: recorder.record(t, ty, ts, raw, qos[t])
-        executor = SingleThreadedExecutor(context=context)
+        if recorded is not None:
+            recorder.on_recorded = lambda t, raw: recorded[t].append(raw) if t in recorded else None
         for node in nodes:
             executor.add_node(node)
         return _play(args, context, executor, nodes, player, recorder, frame, n_frames,
                      LABELS_TOPIC if segmenting else FEATURES_TOPIC,
                      segmenting or images, t_start) | {'segmenter': segmenting}
     finally:
+        try:
+            executor.shutdown(timeout_sec=1.0)
+        except Exception:  # shutting down: a failing shutdown must not hide the result
+            pass
         for node in nodes:
             try:
                 node.destroy_node()
@@ -350,6 +384,23 @@ def _play(args, context, executor, nodes, player, recorder, frame, n_frames, ans
 
 def score_recording(path, pose_lag=30):
     """Ground-truth scores of a replay recording (empty dict parts where the truth is missing)."""
+    from ms_ros.bagio.reader import open_bag
+    with open_bag(path) as r:
+        present = [t for t in SCORE_TOPICS if t in r.topics]
+        messages = {t: [] for t in present}
+        if _scorable(present):
+            for topic, _, _, raw in r.messages(topics=set(present)):
+                messages[topic].append(raw)
+    return score_messages(messages, pose_lag)
+
+
+def _scorable(topics):
+    return LABELS_TOPIC in topics and any(
+        t.startswith('/ground_truth/m') or t == '/ground_truth/labels' for t in topics)
+
+
+def score_messages(messages, pose_lag=30):
+    """score_recording of {topic: [CDR bytes in recording order]} (the SCORE_TOPICS a replay recorded)."""
     import numpy as np
     from rclpy.serialization import deserialize_message
     from geometry_msgs.msg import PoseArray
@@ -359,7 +410,6 @@ def score_recording(path, pose_lag=30):
     from msg_conversions.image import image_to_numpy
     from msg_conversions.poses import msg_to_poses
     from msg_conversions.stamps import stamp_to_ns
-    from ms_ros.bagio.reader import open_bag
     from ms_ros.core.replay_scoring import (
         ReplayFrame, score_replay, truth_from_labels, truth_from_mask)
 
@@ -367,12 +417,10 @@ def score_recording(path, pose_lag=30):
                '/ground_truth/mask': Image, '/ground_truth/labels': PointCloud2,
                '/ground_truth/poses': PoseArray}
     data = {t: {} for t in classes}
-    with open_bag(path) as r:
-        present = [t for t in classes if t in r.topics]
-        if LABELS_TOPIC not in present or not any(t.startswith('/ground_truth/m') or
-                                                  t == '/ground_truth/labels' for t in present):
-            return {'misclassification': None}
-        for topic, _, _, raw in r.messages(topics=set(present)):
+    if not _scorable([t for t in SCORE_TOPICS if messages.get(t)]):
+        return {'misclassification': None}
+    for topic in SCORE_TOPICS:
+        for raw in messages.get(topic, ()):
             msg = deserialize_message(raw, classes[topic])
             data[topic][stamp_to_ns(msg.header.stamp)] = msg
     frames = []
@@ -434,11 +482,26 @@ def _summary(res):
 
 
 def main(argv=None):
+    code = _main(argv)
+    if argv is None:
+        # Run as the ms-replay program: the bag is closed and the result printed, so skip
+        # the interpreter's teardown of rclpy, DDS and numpy (0.15-0.25 s of every replay).
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
+
+
+def _main(argv):
     args = parse_args(argv)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     if not args.no_segmenter and Path(args.bag).exists():
         from ms_ros.core.fit_process import FitProcess
         FitProcess.prestart()
+    # The recorder's message definitions, loaded while this thread waits (for DDS, the fit
+    # process): about 0.1 s less before the first frame is recorded.
+    from ms_ros.bagio.writer import preload_typestore
+    preload_typestore()
     from ms_ros.bagio.reader import BagError
     try:
         res = run(args)

@@ -31,6 +31,8 @@ _FRAME_CLASSES = {'sensor_msgs/msg/Image': Image, 'sensor_msgs/msg/CompressedIma
                   'sensor_msgs/msg/PointCloud2': PointCloud2}
 FEATURES_TOPIC = '/features'
 DIRECT_ACK = '<acknowledge()>'
+# A timer may wake this much before a message is due; it is sent then rather than waited for.
+_EARLY_S = 0.0005
 
 
 def frame_topic(reader, preferred=None):
@@ -166,6 +168,8 @@ class BagPlayer(Node):
         self._bag0 = None
         if self.rate == 0:
             self._pump()
+        else:
+            self._play_due()
 
     def _ready(self):
         if self._wait_subs and any(p.get_subscription_count() < self._wait_subs
@@ -242,7 +246,12 @@ class BagPlayer(Node):
         while (item := self._next()) is not None:
             if self._bag0 is None:
                 self._bag0 = item[2]
-            if (item[2] - self._bag0) * 1e-9 > (now - self._wall0) * self.rate:
+            wait = (item[2] - self._bag0) * 1e-9 / self.rate - (now - self._wall0)
+            if wait > _EARLY_S:
+                # Sleep until this message is due: a fast polling timer would cost the
+                # pipeline a wait-set rebuild every few milliseconds, for nothing.
+                self._timer.timer_period_ns = int(wait * 1e9)
+                self._timer.reset()
                 return
             self._emit(item)
         self._finish()

@@ -61,6 +61,7 @@ class BagRecorder(Node):
         self._types = {}  # topic -> (msgtype, offered QoS dicts) of subscribed topics
         self.counts = {}
         self.on_message = None  # f(topic, raw, receive_ns) for an in-process owner
+        self.on_recorded = None  # f(topic, raw) after each message written to the bag
         self._wanted = [t for t in self.get_parameter('topics').value if t]
         self._closed = False
         self._latest = 0  # newest timestamp written
@@ -132,6 +133,8 @@ class BagRecorder(Node):
             self.writer.write(self._handles[topic], timestamp_ns, raw)
             self.counts[topic] += 1
             self._latest = max(self._latest, int(timestamp_ns))
+        if self.on_recorded is not None:
+            self.on_recorded(topic, raw)
 
     def close(self):
         """Finish the bag (metadata.yaml and the mcap summary); later messages are ignored."""
