@@ -234,19 +234,38 @@ def _replay_once(exe, bag, rate, out_dir):
             'misclassification': summary.get('misclassification')}
 
 
-def bench_replay(bag, all_bags=()):
-    """End-to-end latency at real time, and throughput at --rate 0 on every bag, from ms-replay --json."""
+def _replay_median(exe, bag, rate, out_dir, repeats):
+    """_replay_once `repeats` times; the medians of p99 latency and whole-command fps, and every run."""
+    runs = [_replay_once(exe, bag, rate, out_dir) for _ in range(repeats)]
+    good = [r for r in runs if 'error' not in r]
+    if not good:
+        return runs[0]
+    # The run of median whole-command time stands for the bag; the medians are the targets.
+    res = dict(sorted(good, key=lambda r: r['wall_seconds'])[len(good) // 2])
+    p99 = [r['latency_ms']['p99'] for r in good if (r.get('latency_ms') or {}).get('p99') is not None]
+    res['p99_median_ms'] = float(np.median(p99)) if p99 else None
+    res['fps_including_startup_median'] = float(np.median([r['fps_including_startup'] for r in good]))
+    res['runs'] = [{k: r.get(k) for k in ('wall_seconds', 'fps', 'fps_including_startup', 'latency_ms')}
+                   for r in good]
+    return res
+
+
+def bench_replay(bag, all_bags=(), repeats=3):
+    """End-to-end latency at real time, and throughput at --rate 0 on every bag, from ms-replay --json.
+
+    Each replay is repeated `repeats` times and the medians are reported (the machine is noisy).
+    """
     out = {}
     exe = pathlib.Path(sys.executable).with_name('ms-replay')
     pathlib.Path('out').mkdir(exist_ok=True)
-    out['rate1'] = _replay_once(exe, bag, '1', 'out/bench_replay_rate1')
+    out['rate1'] = _replay_median(exe, bag, '1', 'out/bench_replay_rate1', repeats)
     out['rate1']['bag'] = pathlib.Path(bag).name
-    _log(f'  rate 1 {pathlib.Path(bag).name}: {out["rate1"].get("latency_ms")}')
+    _log(f'  rate 1 {pathlib.Path(bag).name}: p99 median {out["rate1"].get("p99_median_ms")} ms')
     for b in (all_bags or [bag]):
         name = pathlib.Path(b).name
-        out[f'rate0 {name}'] = _replay_once(exe, b, '0', f'out/bench_replay_rate0_{name}')
+        out[f'rate0 {name}'] = _replay_median(exe, b, '0', f'out/bench_replay_rate0_{name}', repeats)
         r = out[f'rate0 {name}']
-        _log(f'  rate 0 {name}: {r.get("fps")} fps, {r.get("fps_including_startup")} fps whole command')
+        _log(f'  rate 0 {name}: {r.get("fps")} fps, {r.get("fps_including_startup_median")} fps whole command')
     return out
 
 
@@ -374,11 +393,13 @@ def targets(r):
     if 300 in trk:
         put('tracker frames/s, 640x480, 300 features', trk[300]['fps'], 60.0, at_most=False)
     rep = r.get('replay', {})
-    lat = (rep.get('rate1') or {}).get('latency_ms') or {}
-    put('replay --rate 1 p99 latency image -> labels [ms]', lat.get('p99'), 33.0)
+    rate1 = rep.get('rate1') or {}
+    p99 = rate1.get('p99_median_ms', (rate1.get('latency_ms') or {}).get('p99'))
+    put('replay --rate 1 p99 latency image -> labels [ms] (median of runs)', p99, 33.0)
     for k, v in rep.items():
-        if k.startswith('rate0') and 'fps' in v:
-            put(f'replay --rate 0 frames/s ({k[6:]}, start-up incl.)', v['fps'], 30.0, at_most=False)
+        if k.startswith('rate0') and 'fps_including_startup' in v:
+            fps = v.get('fps_including_startup_median', v['fps_including_startup'])
+            put(f'replay --rate 0 frames/s, whole command ({k[6:]}, median of runs)', fps, 30.0, at_most=False)
     return t
 
 
@@ -438,8 +459,10 @@ def print_table(r):
             lat = v['latency_ms'] or {}
             p50 = '-' if lat.get('p50') is None else f'{lat["p50"]:.1f}'
             p99 = '-' if lat.get('p99') is None else f'{lat["p99"]:.1f}'
+            runs = ', '.join(f'{x["fps_including_startup"]:.1f}' for x in v.get('runs', []))
             print(f'  {k:32s} {v["frames"]} frames  {v["fps"]:.1f} frames/s (whole command '
-                  f'{v["fps_including_startup"]:.1f})  latency p50 {p50} ms p99 {p99} ms')
+                  f'{v.get("fps_including_startup_median", v["fps_including_startup"]):.1f}, runs {runs})'
+                  f'  latency p50 {p50} ms p99 {p99} ms (median p99 of runs {v.get("p99_median_ms") or float("nan"):.1f})')
 
 
 if __name__ == '__main__':
