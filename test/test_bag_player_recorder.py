@@ -173,7 +173,8 @@ def test_rate_zero_waits_for_the_acknowledgement_of_each_frame(ctx, tmp_path):
     echo.destroy_node()
 
 
-def test_rate_one_plays_in_real_time(ctx, tmp_path):
+def _real_time_player(ctx, tmp_path):
+    """(player at rate 1 without /clock on a fresh test bag, an executor spinning it)."""
     src = tmp_path / 'src'
     _write_bag(src)
     player = BagPlayer(context=ctx, parameter_overrides=[
@@ -181,6 +182,11 @@ def test_rate_one_plays_in_real_time(ctx, tmp_path):
         Parameter('publish_clock', value=False)])
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(player)
+    return player, ex
+
+
+def test_rate_one_plays_in_real_time(ctx, tmp_path):
+    player, ex = _real_time_player(ctx, tmp_path)
     t0 = time.monotonic()
     player.start()
     assert _spin_until(ex, lambda: player.done)
@@ -192,15 +198,9 @@ def test_rate_one_plays_in_real_time(ctx, tmp_path):
 
 def test_real_time_player_sleeps_until_each_message_is_due(ctx, tmp_path):
     """At rate > 0 the timer wakes about once per bag timestamp, never ahead of a message."""
-    src = tmp_path / 'src'
-    _write_bag(src)
-    player = BagPlayer(context=ctx, parameter_overrides=[
-        Parameter('bag', value=str(src)), Parameter('rate', value=1.0),
-        Parameter('publish_clock', value=False)])
+    player, ex = _real_time_player(ctx, tmp_path)
     sent = []
     player.on_frame = lambda stamp, wall: sent.append((stamp, wall))
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(player)
     wakes = 0
     t0 = time.monotonic()
     player.start()

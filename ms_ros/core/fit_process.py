@@ -93,9 +93,11 @@ def serve_fits():
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
     sys.stdout = sys.stderr          # a stray print must not corrupt the result pipe
-    # Import the fitting code while the parent is still starting up (default method primed).
-    from ms_ros.core.online import _prime_method
-    _prime_method('sim')
+    # Import the fitting code (and the default method) while the parent is still starting up;
+    # OnlineSegmenter.warm_up then primes the method it uses with a tiny fit.
+    import ms_ros.core.online  # noqa: F401
+    from ms_ros.core.registry import segmenter_class
+    segmenter_class('sim')
     while True:
         try:
             fn, args = pickle.load(stdin)

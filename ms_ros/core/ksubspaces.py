@@ -10,12 +10,7 @@ offers subspace clustering's K-subspaces step.
 import numpy as np
 
 from ms_ros.core import subspace
-
-
-def total_distance(D, labels):
-    """Sum over labelled trajectories of the distance to their own group's subspace (D: k x N)."""
-    cols = np.flatnonzero(labels >= 0)
-    return float(D[labels[cols], cols].sum())
+from ms_ros.core.subspace import total_distance
 
 
 def refine_labels(W, labels, k, d=3, max_iter=5, min_members=None):

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ms_ros.core import ksubspaces, subspace
+from ms_ros.core import ksubspaces
 from ms_ros.core.association import ObjectAssociator
 from ms_ros.core.fit_process import FitProcess
 from ms_ros.core.pose_tracking import (CAMERA_MODELS, RotationChains, newest_pose, shape_model, window_motion,
@@ -68,22 +68,22 @@ def _fit(factory, params, Xs, sigma, warm=None):
     try:
         seg = factory(**params)
         seg.fit(Xs, sigma=sigma, **(warm or {}))
-        return (_refined(np.asarray(seg.labels_, np.int64), Xs), getattr(seg, 'rank_', None),
-                time.perf_counter() - t0, _order_candidates(seg, Xs, sigma))
+        W = np.concatenate([Xs[..., 0], Xs[..., 1]], axis=0)          # 2T x N, eq. 1
+        labels = np.asarray(seg.labels_, np.int64)
+        return (_refined(W, labels, int(labels.max()) + 1 if labels.size else 0),
+                getattr(seg, 'rank_', None), time.perf_counter() - t0, _order_candidates(seg, W, sigma))
     except (ValueError, ArithmeticError, np.linalg.LinAlgError, RuntimeError) as exc:
         return exc
 
 
-def _refined(labels, Xs):
-    """labels after K-subspaces steps (ms_ros.core.ksubspaces) when the window is complete."""
-    W = np.concatenate([Xs[..., 0], Xs[..., 1]], axis=0)          # 2T x N, eq. 1
-    k = int(labels.max()) + 1 if labels.size else 0
+def _refined(W, labels, k):
+    """k-group labels after K-subspaces steps (ms_ros.core.ksubspaces) when W is complete."""
     if k < 2 or not np.isfinite(W).all():
         return labels
     return ksubspaces.refine_if_better(W, labels, k, d=min(3, W.shape[0] - 1))
 
 
-def _order_candidates(seg, Xs, sigma=None):
+def _order_candidates(seg, W, sigma=None):
     """{k: (labels, mean squared subspace distance, silhouette, (k,) group distances, (k,) split gains)}.
 
     One entry per object count the fit tried, and 'noise': the squared distance the tracker's
@@ -98,15 +98,13 @@ def _order_candidates(seg, Xs, sigma=None):
     rss = getattr(seg, 'residuals_', None)
     if not cands or not rss:
         return None
-    N = Xs.shape[1]
-    W = np.concatenate([Xs[..., 0], Xs[..., 1]], axis=0)          # 2T x N, eq. 1
+    N = W.shape[1]
     complete = np.isfinite(W).all()
     out = {}
     for k, cand in sorted(cands.items()):
         labels = np.asarray(cand[1], np.int64)
         if k in rss and labels.shape == (N,) and np.isfinite(cand[0]):
-            if complete:
-                labels = ksubspaces.refine_if_better(W, labels, int(k), d=min(3, W.shape[0] - 1))
+            labels = _refined(W, labels, int(k))
             splits = None
             if complete and k - 1 in out:
                 # Only the groups that the step from k - 1 objects leaves whole are compared.
@@ -117,7 +115,7 @@ def _order_candidates(seg, Xs, sigma=None):
                            _group_residuals(W, labels, k) if complete else None, splits)
     if not out:
         return None
-    out['noise'] = 0.0 if sigma is None else float(2 * Xs.shape[0] * np.median(sigma) ** 2)
+    out['noise'] = 0.0 if sigma is None else float(W.shape[0] * np.median(sigma) ** 2)
     return out
 
 
@@ -170,23 +168,10 @@ def _split_gains(W, labels, k, d=3, n_iter=3, groups=None):
         if Vt.shape[0] > d:
             starts.append(Vt[d])
         for score in starts:
-            side = score > np.median(score)
-            for _ in range(n_iter):
-                if min(np.count_nonzero(side), np.count_nonzero(~side)) < _MIN_MEMBERS:
-                    break
-                dist = []
-                for half in (~side, side):
-                    mean = Wg[:, half].mean(axis=1, keepdims=True)
-                    C = Wg[:, half] - mean
-                    U = subspace.top_eigenvectors(C @ C.T, d)       # from the 2T x 2T scatter
-                    R = Wg - mean
-                    dist.append(np.sum(R ** 2, axis=0) - np.sum((U.T @ R) ** 2, axis=0))
-                total = float(np.where(side, dist[1], dist[0]).sum())
-                out[g] = max(out[g], base - total)
-                new = dist[1] < dist[0]
-                if np.array_equal(new, side):
-                    break
-                side = new
+            # K-subspaces from this two-way start; the total distance only falls step by step.
+            side = (score > np.median(score)).astype(np.int64)
+            _, total = ksubspaces.refine_labels(Wg, side, 2, d, max_iter=n_iter - 1)
+            out[g] = max(out[g], base - total)
     return out
 
 
@@ -431,10 +416,11 @@ class OnlineSegmenter:
         if self.background != 'process':
             return True
         future = self._executor().submit(_prime_method, self.method)
-        try:
-            future.result(timeout=timeout or None) if timeout else None
-        except Exception:          # TimeoutError, or the process died: the first fit will say
-            return False
+        if timeout:
+            try:
+                future.result(timeout=timeout)
+            except Exception:      # TimeoutError, or the process died: the first fit will say
+                return False
         return future.done()
 
     def _adopt(self, outcome, meta):

@@ -28,12 +28,6 @@ MIN_OBSERVED_FRAMES = 2
 STACK_BYTES = 8 << 20
 
 
-def _own_distance(D, labels):
-    """Total distance of the labelled trajectories to their own group's subspace (D is k x N)."""
-    cols = np.flatnonzero(labels >= 0)
-    return float(D[labels[cols], cols].sum())
-
-
 class RobustSIMSegmenter:
     """Segment trajectories X (F, N, 2) into independently moving rigid objects."""
 
@@ -306,7 +300,7 @@ class RobustSIMSegmenter:
         # patch (after an occlusion): its poor subspace pushes newly seen members of that object
         # to another one. The old labelling must also fit no worse (K-subspaces objective).
         D_best = self._distances(W, best[k][1], k, dim, self._observed)
-        if _own_distance(D, labels) <= _own_distance(D_best, best[k][1]):
+        if subspace.total_distance(D, labels) <= subspace.total_distance(D_best, best[k][1]):
             best[k] = (score, labels, best[k][2], best[k][3])
 
     def _scan(self, W, Vt, ranks, dim, rng, best, repair):

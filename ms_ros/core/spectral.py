@@ -271,29 +271,14 @@ def normalized_top_eigenvectors(A, k, v0=None):
         return top_eigenvectors(A * inv * inv.T, k)
 
 
-def nystrom_embedding(V, landmarks, k, alpha=3.0, buffers=None):
-    """(Y (N, k_max) unnormalised spectral embedding of all N rows, eigenvalues) from m landmarks.
-
-    The normalised-cut eigenvectors are computed on the m x m affinity of the landmark rows
-    of V only and extended to every row by the Nystrom formula (Fowlkes, Belongie, Chung &
-    Malik, PAMI 2004, eq. 4; Bengio et al. 2004): y(x) = sum_j A(x, j) u_j / (sqrt(d_j) w),
-    up to a per-row factor that the row normalisation before k-means removes. O(N m) instead
-    of O(N^2). buffers: optional float32 (m, m) and (N, m) arrays reused between calls.
-    """
-    V = np.asarray(V, dtype=float)
-    m, N = len(landmarks), V.shape[0]
-    if buffers is None:
-        buffers = (np.empty((m, m), np.float32), np.empty((N, m), np.float32))
-    A = powered_affinity(V[landmarks], alpha, out=buffers[0])
-    w, U = normalized_top_eigenvectors(A, k)
-    return nystrom_extension(V, landmarks, A, w, U, alpha, buffers[1]), w
-
-
 def nystrom_extension(V, landmarks, A, w, U, alpha=3.0, out=None):
     """(N, k) Nystrom extension to all rows of V of eigenpairs (w, U) of the landmarks' normalised A.
 
-    The second half of nystrom_embedding (Fowlkes et al. 2004, eq. 4), for eigenpairs computed
-    elsewhere (e.g. for many ranks at once); out: optional float32 (N, m) buffer.
+    The normalised-cut eigenvectors computed on the m x m affinity A of the landmark rows of V
+    only (for many ranks at once) are extended to every row by the Nystrom formula (Fowlkes,
+    Belongie, Chung & Malik, PAMI 2004, eq. 4; Bengio et al. 2004): y(x) = sum_j A(x, j) u_j /
+    (sqrt(d_j) w), up to a per-row factor that the row normalisation before k-means removes.
+    O(N m) instead of O(N^2). out: optional float32 (N, m) buffer.
     """
     V = np.asarray(V, dtype=float)
     # Degrees as a matrix-vector product (far faster than a float64 sum over float32 A).

@@ -43,6 +43,17 @@ def top_eigenvectors(S, d):
     return U
 
 
+def _group_fit(W, members, d, fits, tag):
+    """(mean (2F,), basis (2F, d)) of the affine subspace of W's member columns, kept in fits."""
+    key = (tag, d, members.tobytes())
+    if key not in fits:
+        mean = W[:, members].mean(axis=1)
+        C = W[:, members] - mean[:, None]
+        # Basis of the group's subspace from the small 2F x 2F scatter matrix.
+        fits[key] = (mean, top_eigenvectors(C @ C.T, d))
+    return fits[key]
+
+
 def affine_subspace_distances(W, labels, k, d=3, observed=None, fits=None):
     """(k, N) squared distances of every column of W to each group's best affine d-subspace.
 
@@ -67,14 +78,8 @@ def affine_subspace_distances(W, labels, k, d=3, observed=None, fits=None):
         members = labels == j
         if members.sum() < d + 2:
             continue
-        key = ('observed', d, members.tobytes())
-        if key not in fits:
-            mean = W[:, members].mean(axis=1, keepdims=True)
-            C = W[:, members] - mean
-            # Basis of the group's subspace from the small 2F x 2F scatter matrix.
-            fits[key] = (mean, top_eigenvectors(C @ C.T, d))
-        mean, U = fits[key]
-        R = W - mean
+        mean, U = _group_fit(W, members, d, fits, 'observed')
+        R = W - mean[:, None]
         Ro = R * O
         G = (O.T @ outer_rows(U)).reshape(N, d, d) + 1e-9 * np.eye(d)
         b = Ro.T @ U
@@ -98,14 +103,7 @@ def _complete_distances(W, labels, k, d, D, fits):
         members = labels == j
         if members.sum() < d + 2:
             continue
-        key = ('complete', d, members.tobytes())
-        if key not in fits:
-            Cj = Wc[:, members]
-            mu = Cj.mean(axis=1)
-            C = Cj - mu[:, None]
-            # Basis of the group's subspace from the small 2F x 2F scatter matrix.
-            fits[key] = (mu, top_eigenvectors(C @ C.T, d))
-        fitted.append((j, *fits[key]))
+        fitted.append((j, *_group_fit(Wc, members, d, fits, 'complete')))
     if not fitted:
         return D
     P = np.concatenate([np.column_stack([mu, U]) for _, mu, U in fitted], axis=1).T @ Wc
@@ -116,6 +114,15 @@ def _complete_distances(W, labels, k, d, D, fits):
         D[j] = sq - 2.0 * block[0] + mu @ mu - np.einsum('ij,ij->j', Pu, Pu)
         np.maximum(D[j], 0.0, out=D[j])
     return D
+
+
+def total_distance(D, labels):
+    """Sum over labelled trajectories (-1: outliers, left out) of the distance to their own group's subspace.
+
+    D: (k, N) from affine_subspace_distances; the K-subspaces objective.
+    """
+    cols = np.flatnonzero(labels >= 0)
+    return float(D[labels[cols], cols].sum())
 
 
 def subspace_silhouette(D, labels):

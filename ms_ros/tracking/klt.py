@@ -118,7 +118,7 @@ class KLTTracker:
             # Renew the reference of verified tracks every ncc_refresh frames: slow, smooth
             # appearance change (rotation, foreshortening) passes, a new surface does not.
             renew = keep & (age[ok] % max(self.ncc_refresh, 1) == 0)
-            ref = ref.copy()
+            # In place: the caller keeps only ref[ok], a new array.
             ref[np.flatnonzero(ok)[renew]] = cur[renew]
             ok[np.flatnonzero(ok)[~keep]] = False
         self.n_dissimilar_ = n_lk - int(np.count_nonzero(ok))
