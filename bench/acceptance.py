@@ -5,7 +5,8 @@
 For each scene x seed x kind (image bag through tracker + segmenter, or features bag through
 the segmenter alone) it writes the bag with ms-synth, replays it with `ms-replay --rate R --json`
 on a private ROS domain, and prints mean misclassification, id switches per 100 label frames
-and the median 30-frame relative rotation error; writes bench/acceptance.json.
+and the median 30-frame relative rotation error of each object (judged on the worst object:
+the target is on each object's pose); writes bench/acceptance.json.
 """
 import argparse
 import json
@@ -40,12 +41,15 @@ def run_one(scene, camera, seed, kind, rate, workdir, domain):
         return {'scene': scene, 'seed': seed, 'kind': kind, 'error': res.stderr.strip()[-300:]}
     report = json.loads(res.stdout.strip().splitlines()[-1])
     frames = report.get('frames_scored') or 0
-    pose = (report.get('pose_error_deg') or {}).get('median')
+    pose_report = report.get('pose_error_deg') or {}
+    per_object = [o['median'] for o in pose_report.get('per_object') or [] if o.get('n')]
+    pose = max(per_object) if per_object else None
     row = {'scene': scene, 'camera': camera, 'seed': seed, 'kind': kind,
            'misclassification': report.get('misclassification'),
            'id_switches': report.get('id_switches'), 'frames_scored': frames,
            'switches_per_100': 100.0 * (report.get('id_switches') or 0) / max(frames, 1),
-           'pose_deg': pose, 'latency_ms': report.get('latency_ms')}
+           'pose_deg': pose, 'pose_deg_per_object': per_object,
+           'pose_deg_all_objects': pose_report.get('median'), 'latency_ms': report.get('latency_ms')}
     row['pass'] = (row['misclassification'] is not None
                    and row['misclassification'] <= TARGETS['misclassification']
                    and row['switches_per_100'] <= TARGETS['switches_per_100']
@@ -74,9 +78,10 @@ def main(argv=None):
                     if 'error' in row:
                         print(f'{scene:20s} {kind:8s} seed {seed:3d}  ERROR {row["error"]}', flush=True)
                         continue
-                    pose = 'n/a' if row['pose_deg'] is None else f'{row["pose_deg"]:.2f}'
+                    pose = ('n/a' if row['pose_deg'] is None else
+                            '/'.join(f'{p:.1f}' for p in row['pose_deg_per_object']))
                     print(f'{scene:20s} {kind:8s} seed {seed:3d}  mis {100 * row["misclassification"]:6.2f} %'
-                          f'  switches/100 {row["switches_per_100"]:5.2f}  pose {pose:>6s} deg'
+                          f'  switches/100 {row["switches_per_100"]:5.2f}  pose per object {pose:>16s} deg'
                           f'  {"pass" if row["pass"] else "FAIL"}', flush=True)
     passed = sum(1 for r in rows if r.get('pass'))
     print(f'{passed}/{len(rows)} pass')

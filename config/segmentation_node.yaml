@@ -31,6 +31,7 @@ segmentation_node:
     min_assign_frames: 3
     assign_threshold: 4.0
     spatial_neighbours: 5
+    young_confidence: 0.5                # younger features: posterior needed for a label
     min_overlap: 3
     id_memory: 30
     order_gain: 3.0                       # model order: evidence one more object needs (noise units)
@@ -40,5 +41,6 @@ segmentation_node:
     order_split_ratio: 3.0                # model order: perspective guard on new objects, 0 = off
     order_split_gate: 3.0                 # model order: split gain a group needs to be compared
     compute_poses: true
+    pose_history: 60                     # frames of tracks the poses may be fitted over
     camera_model: weak-perspective   # or orthographic: the affine camera of the poses
     background_fit: process               # process | thread | off: where the batch fit runs

@@ -25,3 +25,4 @@ tracker_node:
     ncc_patch: 11                         # px, odd: side of the appearance patch
     ncc_refresh: 10                       # frames between renewals of the verified appearance
     merge_distance: 0.0                   # px: drop both of two closer tracks (0 = off)
+    retry_win_size: 7                     # px, odd: LK window of the second try (0 = off)

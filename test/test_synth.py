@@ -185,7 +185,10 @@ def test_every_scene_renders_trackable_smooth_objects(name):
                 continue  # partly out of view, or mostly hidden, at this frame
             corners = cv2.goodFeaturesToTrack(img, 1000, 0.01, 5,
                                               mask=(mask == k).astype(np.uint8))
-            assert corners is not None and len(corners) >= 60, (name, t, k)
+            # A transparent cloud is its spots (as few as the paper's 33): most must give a corner.
+            body = scene.bodies[k]
+            need = int(0.6 * len(body.points)) if body.transparent else 60
+            assert corners is not None and len(corners) >= need, (name, t, k, len(corners))
     # Smooth motion at 640 x 480: a few px and under a degree per frame.
     full = build_scene(name, seed=2)
     R0, x0 = full.poses(0)

@@ -23,8 +23,8 @@ from scipy.spatial import cKDTree
 from ms_ros.core import ksubspaces
 from ms_ros.core.association import ObjectAssociator
 from ms_ros.core.fit_process import FitProcess
-from ms_ros.core.pose_tracking import (CAMERA_MODELS, RotationChains, newest_pose, shape_model, window_motion,
-                                      window_sigma)
+from ms_ros.core.pose_tracking import (CAMERA_MODELS, RotationChains, newest_pose, shape_model,
+                                      window_motion, window_sigma)
 from ms_ros.core.registry import make_segmenter
 from ms_ros.core.window import SlidingWindow
 
@@ -203,10 +203,12 @@ class OnlineSegmenter:
     def __init__(self, method='sim', F=30, run_every=1, min_frames=12, min_track_frames=8,
                  coverage=0.8, segmenter_params=None, n_objects=None, min_assign_frames=3,
                  assign_threshold=4.0, noise_floor=0.5, min_overlap=3, id_memory=30,
-                 spatial_neighbours=5, compute_poses=True, background=False, segmenter_factory=None,
+                 spatial_neighbours=5, young_confidence=0.5, compute_poses=True, background=False,
+                 segmenter_factory=None,
                  camera_model='weak-perspective', warm_start=True, order_gain=3.0,
                  order_persistence=5, order_min_fraction=0.03, order_silhouette_drop=0.25,
-                 order_coherence=2.0, order_noise_floor=0.3, order_split_ratio=3.0, order_split_gate=3.0):
+                 order_coherence=2.0, order_noise_floor=0.3, order_split_ratio=3.0, order_split_gate=3.0,
+                 pose_history=60):
         if int(min_frames) < 2 or int(min_frames) > int(F):
             raise ValueError(f'min_frames must lie in [2, F={F}], got {min_frames}')
         if int(min_track_frames) < 2 or int(min_track_frames) > int(F):
@@ -227,6 +229,7 @@ class OnlineSegmenter:
         self.assign_threshold = float(assign_threshold)
         self.noise_floor = float(noise_floor)
         self.spatial_neighbours = int(spatial_neighbours)
+        self.young_confidence = float(young_confidence)
         self.compute_poses = bool(compute_poses)
         if camera_model not in CAMERA_MODELS:
             raise ValueError(f'camera_model must be one of {CAMERA_MODELS}, got {camera_model!r}')
@@ -265,6 +268,10 @@ class OnlineSegmenter:
         self.order_split_gate = float(order_split_gate)
         self._frames = 0                           # frames processed (persistence is in frames)
         self.window = SlidingWindow(self.F)
+        # Poses over a longer span than the segmentation's window (_long_window): one window
+        # holds too little turn to fix depth, or a plane's tilt (section 8). 0 or <= F: off.
+        self.pose_history = int(pose_history)
+        self._pose_window = SlidingWindow(self.pose_history) if self.pose_history > self.F else None
         self.associator = ObjectAssociator(min_overlap=min_overlap, memory=id_memory)
         self.segmenter_errors = 0
         self.last_error = None
@@ -300,6 +307,8 @@ class OnlineSegmenter:
     def reset(self):
         """Forget the window and the model (object ids handed out stay retired)."""
         self.window.reset()
+        if self._pose_window is not None:
+            self._pose_window.reset()
         self.associator.reset()
         self._clear_model()
 
@@ -314,8 +323,12 @@ class OnlineSegmenter:
             # Time went backwards (a looped bag): the old model describes another scene.
             self.associator.reset()
             self._clear_model()
+            if self._pose_window is not None:
+                self._pose_window.reset()
         if not check.accepted:
             return None
+        if self._pose_window is not None and self.compute_poses:
+            self._pose_window.push(check.ids, check.u, check.v, check.sigma, check.stamp)
         first = self.background != 'off' and not self._member_ids.size
         if self.window.fill < self.min_frames:
             if first and self._pending is None and self.window.fill >= self.min_track_frames:
@@ -333,8 +346,8 @@ class OnlineSegmenter:
         else:
             self._since_run += 1
         cols = np.searchsorted(win_ids, check.ids)
-        labels, bases = self._label(X, run, cols, check.ids)
-        labels = self._label_by_neighbours(labels, run[cols], check)
+        labels, bases, W = self._label(X, run, cols, check.ids)
+        labels = self._label_by_neighbours(labels, run[cols], check, W, cols, bases)
         object_ids = np.unique(labels[labels >= 0])
         rotations, translations = self._poses(X, run, cols, labels, object_ids, bases, check)
         stats = {
@@ -630,7 +643,7 @@ class OnlineSegmenter:
             bases[int(obj)] = (mean, U[:, :d], max(resid, self.noise_floor), members)
         todo = np.flatnonzero((labels < 0) & (cur_run >= self.min_assign_frames))
         if todo.size == 0 or not bases:
-            return labels, bases
+            return labels, bases, W
         objs = np.array(sorted(bases))
         lengths = np.minimum(cur_run[todo], L)
         best = np.full(todo.size, np.inf)
@@ -652,26 +665,91 @@ class OnlineSegmenter:
         accept = best <= self.assign_threshold
         labels = labels.copy()
         labels[todo[accept]] = best_obj[accept]
-        return labels, bases
+        return labels, bases, W
 
-    def _label_by_neighbours(self, labels, cur_run, check):
-        """Features too young for a subspace test take the label most of their k image neighbours share."""
+    def _label_by_neighbours(self, labels, cur_run, check, W=None, cols=None, bases=None):
+        """Labels of features too young for the subspace test: the object most probable given
+        where they are and, from their second frame on, how they last moved.
+
+        Prior: the object shares of their k nearest labelled image neighbours (add-half
+        smoothing). Likelihood, for a track seen in the last two frames: its distance in those
+        4 rows of W from each object's affine subspace (the affine epipolar constraint of two
+        views, one equation), Gaussian in that object's noise. A feature takes the most probable
+        object when its posterior reaches young_confidence, else stays -1.
+        """
         k = self.spatial_neighbours
         young = np.flatnonzero((labels < 0) & (cur_run < self.min_assign_frames))
         known = np.flatnonzero(labels >= 0)
         if k < 1 or young.size == 0 or known.size < k:
             return labels
+        objs = np.unique(labels[known])
         uv = np.column_stack([check.u, check.v])
         _, nn = cKDTree(uv[known]).query(uv[young], k=k)
         votes = labels[known][nn.reshape(young.size, k)]
-        # Majority label per row: count each row's votes for each of its own entries.
-        agree = (votes[:, :, None] == votes[:, None, :]).sum(axis=2)
-        best = np.argmax(agree, axis=1)
-        rows = np.arange(young.size)
-        accept = agree[rows, best] >= np.ceil(0.8 * k)
+        counts = (votes[:, :, None] == objs[None, None, :]).sum(axis=1)
+        log_post = np.log((counts + 0.5) / (k + 0.5 * objs.size))
+        moving = np.flatnonzero(cur_run[young] >= 2)
+        if W is not None and bases and moving.size and all(int(o) in bases for o in objs):
+            L = W.shape[0] // 2
+            rows = np.array([L - 2, L - 1, 2 * L - 2, 2 * L - 1])
+            w = W[rows][:, cols[young[moving]]]
+            for j, obj in enumerate(objs):
+                mean, U, noise, _ = bases[int(obj)]
+                r = w - mean[rows, None]
+                Uo = U[rows]
+                coef, *_ = np.linalg.lstsq(Uo, r, rcond=None)
+                dof = max(rows.size - Uo.shape[1], 1)
+                e2 = np.sum((r - Uo @ coef) ** 2, axis=0)
+                log_post[moving, j] += -0.5 * e2 / noise ** 2 - dof * np.log(noise)
+        log_post -= log_post.max(axis=1, keepdims=True)
+        post = np.exp(log_post)
+        post /= post.sum(axis=1, keepdims=True)
+        best = np.argmax(post, axis=1)
+        accept = post[np.arange(young.size), best] >= self.young_confidence
         labels = labels.copy()
-        labels[young[accept]] = votes[rows, best][accept]
+        labels[young[accept]] = objs[best[accept]]
         return labels
+
+    def _pose_from_model(self, model, check, in_obj):
+        """newest_pose of the object's features in this frame from its cached shape, None if it no longer fits."""
+        n_obj = int(in_obj.sum())
+        try:
+            inc = newest_pose(model, check.ids[in_obj], check.u[in_obj], check.v[in_obj], self.camera_model,
+                              min_points=max(_POSE_MEMBERS, int(np.ceil(0.5 * model.ids.size))))
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+            return None
+        if (inc is not None and inc[3] >= 0.5 * n_obj and np.all(np.isfinite(inc[0]))
+                and inc[2] <= self.pose_residual_factor * model.residual + model.sigma):
+            return inc
+        return None
+
+    def _long_window(self, obj_ids, need, span, degenerate):
+        """window_motion of an object over the longest span of the pose history that `need` of its
+        features cover, if longer than `span` and of the same degeneracy as the window's fit:
+        (R_w, t, motion, stamps, ids, sigma) or None.
+
+        One window sees an object turn little, which fixes its depths (and a plane's tilt,
+        section 8) poorly; a longer span fixes them better, unless the tracks that cover it are
+        a flatter part of the body (one face of a box): then it is not used.
+        """
+        hist = self._pose_window
+        if hist is None or hist.fill <= span:
+            return None
+        cols = np.searchsorted(hist.ids, obj_ids)
+        run = np.minimum(hist.run_lengths()[cols], hist.fill)
+        long_span = int(np.sort(run)[::-1][need - 1])
+        if long_span <= span:
+            return None
+        members = cols[run >= long_span]
+        sigma = window_sigma(hist.sigma[members])
+        try:
+            R_w, t, motion = window_motion(hist.X[-long_span:, members], self.camera_model, sigma,
+                                           return_motion=True)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+            return None
+        if R_w is None or motion.degenerate != degenerate or not np.all(np.isfinite(t)):
+            return None
+        return R_w, t, motion, hist.stamps[-long_span:], hist.ids[members], sigma
 
     def _poses(self, X, run, cols, labels, object_ids, bases, check):
         """Rotation and translation at the newest frame of every object in labels, ascending id.
@@ -701,14 +779,8 @@ class OnlineSegmenter:
                 continue
             model = self._pose_models.get(int(obj))
             if model is not None and int(obj) != due_obj:
-                n_obj = int(in_obj.sum())
-                try:
-                    inc = newest_pose(model, check.ids[in_obj], check.u[in_obj], check.v[in_obj], self.camera_model,
-                                      min_points=max(_POSE_MEMBERS, int(np.ceil(0.5 * model.ids.size))))
-                except (ValueError, ArithmeticError, np.linalg.LinAlgError):
-                    inc = None
-                if (inc is not None and inc[3] >= 0.5 * n_obj and np.all(np.isfinite(inc[0]))
-                        and inc[2] <= self.pose_residual_factor * model.residual + model.sigma):
+                inc = self._pose_from_model(model, check, in_obj)
+                if inc is not None:
                     translations[k] = inc[1]
                     rotations[k] = self.pose_chains.record(int(obj), int(stamps[-1]), inc[0])
                     continue
@@ -719,6 +791,7 @@ class OnlineSegmenter:
             if runs.size >= need and runs[need - 1] >= min_span:
                 span = int(runs[need - 1])
                 members = cols[in_obj & (cur_run >= span)]
+                member_ids = self.window.ids[members]
                 sigma = window_sigma(self.window.sigma[members])
                 motion = None
                 try:
@@ -727,16 +800,27 @@ class OnlineSegmenter:
                     translations[k] = win_t[-1]
                 except (ValueError, ArithmeticError, np.linalg.LinAlgError):
                     R_w = None
+                win_stamps = stamps[-span:]
+                # (A plane is solved orthographically: over a longer span a weak-perspective
+                # camera's scale changes too much for that.)
+                if motion is not None and (motion.degenerate == 'general' or (
+                        motion.degenerate == 'planar' and self.camera_model == 'orthographic')):
+                    longer = self._long_window(check.ids[in_obj], need, span, motion.degenerate)
+                    if longer is not None:
+                        R_w, win_t, motion, win_stamps, member_ids, sigma = longer
+                        translations[k] = win_t[-1]
                 if R_w is not None and not np.all(np.isfinite(R_w)):
                     R_w = None
                 if not np.all(np.isfinite(translations[k])):
                     translations[k] = [check.u[in_obj].mean(), check.v[in_obj].mean(), 1.0]
-                win_stamps = stamps[-span:]
             else:
                 win_stamps = stamps[-1:]
-            rotations[k] = self.pose_chains.update(int(obj), win_stamps, R_w)
+            # A window longer than the chain's history holds its oldest published frame well
+            # inside: relative to it, the window's own rotations are the best estimate there is.
+            anchor = 'oldest' if win_stamps.size > self.pose_chains.history else None
+            rotations[k] = self.pose_chains.update(int(obj), win_stamps, R_w, anchor)
             if R_w is not None:
-                model = shape_model(self.window.ids[members], motion, rotations[k],
+                model = shape_model(member_ids, motion, rotations[k],
                                     self.pose_chains.last_window, sigma)
                 if model is not None:
                     self._pose_models[int(obj)] = model

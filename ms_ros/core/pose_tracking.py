@@ -135,7 +135,7 @@ class RotationChains:
             return np.zeros(0, np.int64), np.zeros((0, 3, 3))
         return np.fromiter(chain, np.int64, len(chain)), np.stack(list(chain.values()))
 
-    def update(self, obj, stamps, R_w):
+    def update(self, obj, stamps, R_w, anchor=None):
         """Rotation of obj at stamps[-1] in the object's chained gauge; R_w None = undetermined.
 
         An undetermined window (a translating object, a line) holds the last published rotation:
@@ -161,7 +161,7 @@ class RotationChains:
                 best = None
                 for mirror in (False, True):
                     Rm = _MIRROR @ Rw @ _MIRROR if mirror else Rw
-                    G = rotation_gauge(Rm, R_pub, self.anchor)
+                    G = rotation_gauge(Rm, R_pub, anchor or self.anchor)
                     cost = float(np.sum((Rm @ G - R_pub) ** 2))
                     if best is None or cost < best[0]:
                         newest_R = _MIRROR @ R_w[-1] @ _MIRROR if mirror else R_w[-1]

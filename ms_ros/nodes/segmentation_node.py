@@ -71,8 +71,10 @@ PARAMS = (
     Param('min_assign_frames', 3, 'frames a new feature needs before the subspace test', range=(2, 1000)),
     Param('assign_threshold', 4.0, 'subspace residual, in noise units, for a new feature to join an object',
           range=(0.0, 1000.0)),
-    Param('spatial_neighbours', 5, 'younger features take their k image neighbours label if all agree, 0 = off',
+    Param('spatial_neighbours', 5, 'younger features: prior from the labels of their k image neighbours, 0 = off',
           range=(0, 100)),
+    Param('young_confidence', 0.5, 'younger features: posterior (neighbours, last motion) needed to take a label',
+          range=(0.0, 1.0)),
     Param('min_overlap', 3, 'shared features for an object to keep its id', range=(1, 100000)),
     Param('id_memory', 30, 'segmentations an object id is remembered while out of sight', range=(0, 100000)),
     Param('order_gain', 3.0, 'model order: residual cut one more object must give, in units of what '
@@ -87,6 +89,8 @@ PARAMS = (
     Param('order_split_gate', 3.0, 'model order: split gain a group needs to count in that comparison',
           range=(0.0, 1000.0)),
     Param('compute_poses', True, 'estimate per-object rotation and translation'),
+    Param('pose_history', 60, 'frames of tracks kept for the poses: objects are fitted over the longest span '
+          'half their tracks cover (at most this), <= window_frames = the window only', range=(0, 10000)),
     Param('camera_model', 'weak-perspective', 'affine camera model of the per-object poses',
           choices=('orthographic', 'weak-perspective')),
     Param('background_fit', 'process', 'where the batch segmenter runs while frames are labelled from the last '
@@ -99,7 +103,7 @@ PARAMS = (
 # Parameters that rebuild the OnlineSegmenter when changed at runtime.
 _SEGMENTER_KEYS = ('method', 'segmenter_params', 'window_frames', 'run_every', 'min_frames', 'min_track_frames',
                    'coverage', 'n_objects', 'min_assign_frames', 'assign_threshold', 'spatial_neighbours',
-                   'min_overlap', 'id_memory', 'compute_poses', 'camera_model', 'background_fit',
+                   'young_confidence', 'pose_history', 'min_overlap', 'id_memory', 'compute_poses', 'camera_model', 'background_fit',
                    'order_gain', 'order_persistence', 'order_noise_floor', 'order_coherence',
                    'order_split_ratio', 'order_split_gate')
 
@@ -113,6 +117,7 @@ def make_online_segmenter(values):
         coverage=values['coverage'], segmenter_params=json.loads(values['segmenter_params'] or '{}'),
         n_objects=values['n_objects'] or None, min_assign_frames=values['min_assign_frames'],
         assign_threshold=values['assign_threshold'], spatial_neighbours=values['spatial_neighbours'],
+        young_confidence=values['young_confidence'], pose_history=values['pose_history'],
         min_overlap=values['min_overlap'], id_memory=values['id_memory'],
         order_gain=values['order_gain'], order_persistence=values['order_persistence'],
         order_noise_floor=values['order_noise_floor'], order_coherence=values['order_coherence'],

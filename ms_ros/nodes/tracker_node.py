@@ -23,6 +23,10 @@ def _odd(value):
     return None if value % 2 else 'must be odd'
 
 
+def _odd_or_zero(value):
+    return None if value == 0 or value % 2 else 'must be odd, or 0'
+
+
 PARAMS = (
     Param('image_topic', '/camera/image_raw', 'image input (raw Image, or CompressedImage)',
           read_only=True),
@@ -58,10 +62,12 @@ PARAMS = (
           range=(1, 1000)),
     Param('merge_distance', 0.0, 'drop both of two tracks closer than this (pixels, 0 = off)',
           range=(0.0, 100.0)),
+    Param('retry_win_size', 7, 'Lucas-Kanade window of the second try for tracks the first lost or that '
+          'failed the appearance check (pixels, 0 = off)', range=(0, 101), check=_odd_or_zero),
 )
 _KLT_PARAMS = ('max_features', 'min_features', 'quality_level', 'min_distance', 'block_size',
                'win_size', 'max_level', 'fb_threshold', 'sigma_floor', 'ncc_threshold', 'ncc_patch',
-               'ncc_refresh', 'merge_distance')
+               'ncc_refresh', 'merge_distance', 'retry_win_size')
 
 
 def _check_combination(values):

@@ -30,7 +30,7 @@ BUNDLED = [
      'a tracker; /features, /ground_truth/labels and poses'),
     ('transparent_features', 'transparent --seed 1 --frames 100 --features --zstd-level 19',
      'the three intermingled transparent objects of Costeira & Kanade section 6.1 '
-     '(one planar), features only, orthographic, 100 frames'),
+     '(its 118 points: 33 on a plane, 49 and 36), features only, orthographic, 100 frames'),
 ]
 
 README_HEAD = """# Bundled bags

@@ -190,10 +190,10 @@ def _perspective_closeup(rng, ctx):
 @_scene('transparent', 'three intermingled transparent point clouds (one planar) drawn '
         'additively, Costeira-Kanade section 6.1', 'orthographic')
 def _transparent(rng, ctx):
-    # Sparse enough (about 30 px apart at 640 x 480) that a KLT window mostly holds one spot.
-    specs = [('planar', 3.5, (2.8, 2.1, 0.0), 75),
-             ('cloud-a', 4.2, (2.9, 2.2, 1.3), 80),
-             ('cloud-b', 4.9, (3.0, 2.2, 1.3), 75)]
+    # The paper's 118 points: 33 on the plane (the nearest), 49 and 36 on the two clouds.
+    specs = [('planar', 3.5, (2.8, 2.1, 0.0), 33),
+             ('cloud-a', 4.2, (2.9, 2.2, 1.3), 49),
+             ('cloud-b', 4.9, (3.0, 2.2, 1.3), 36)]
     bodies = []
     for name, z, extent, n in specs:
         pts = rng.uniform(-0.5, 0.5, size=(n, 3)) * np.array(extent)

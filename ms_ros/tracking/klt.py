@@ -35,7 +35,8 @@ class KLTTracker:
                  min_distance=8.0, block_size=7, win_size=15, max_level=3,
                  fb_threshold=1.0, sigma_floor=0.1, sigma_smoothing=0.3,
                  max_iterations=20, epsilon=0.03, border=2,
-                 ncc_threshold=0.8, ncc_patch=11, ncc_refresh=10, merge_distance=0.0):
+                 ncc_threshold=0.8, ncc_patch=11, ncc_refresh=10, merge_distance=0.0,
+                 retry_win_size=7):
         self.max_features = int(max_features)
         self.min_features = int(0.8 * self.max_features if min_features is None else min_features)
         self.quality_level = float(quality_level)
@@ -53,6 +54,7 @@ class KLTTracker:
         self.ncc_patch = int(ncc_patch)
         self.ncc_refresh = int(ncc_refresh)
         self.merge_distance = float(merge_distance)
+        self.retry_win_size = int(retry_win_size)
         self._next_id = 0
         self.reset()
 
@@ -92,35 +94,63 @@ class KLTTracker:
         a /= np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-3)
         return a
 
-    def _track(self, pyr):
-        """Forward-backward LK from the previous frame to this one, then the purity checks."""
-        win = (self.win_size, self.win_size)
+    def _lk(self, pyr, p0, win_size):
+        """Forward-backward LK of p0 (N, 2) into pyr: (p1, valid, round-trip error, residual)."""
+        win = (win_size, win_size)
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, self.max_iterations, self.epsilon)
-        p0 = self._pts.reshape(-1, 1, 2)
+        q0 = np.ascontiguousarray(p0, np.float32).reshape(-1, 1, 2)
         p1, st1, err1 = cv2.calcOpticalFlowPyrLK(
-            self._prev, pyr, p0, None, winSize=win, maxLevel=self.max_level, criteria=crit)
+            self._prev, pyr, q0, None, winSize=win, maxLevel=self.max_level, criteria=crit)
         # Start the backward pass at the origin: most tracks barely move, so it converges fast.
         p0r, st2, _ = cv2.calcOpticalFlowPyrLK(
-            pyr, self._prev, p1, p0.copy(), winSize=win, maxLevel=self.max_level, criteria=crit,
+            pyr, self._prev, p1, q0.copy(), winSize=win, maxLevel=self.max_level, criteria=crit,
             flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
         p1 = p1.reshape(-1, 2)
-        fb = np.linalg.norm(p0r.reshape(-1, 2) - self._pts, axis=1)
+        fb = np.linalg.norm(p0r.reshape(-1, 2) - q0.reshape(-1, 2), axis=1)
         h, w = self._shape
         b = self.border
         ok = ((st1.ravel() == 1) & (st2.ravel() == 1) & (fb < self.fb_threshold)
               & (p1[:, 0] >= b) & (p1[:, 1] >= b) & (p1[:, 0] <= w - 1 - b) & (p1[:, 1] <= h - 1 - b))
-        n_lk = int(np.count_nonzero(ok))
+        return p1, ok, fb, err1.ravel()
+
+    def _similar(self, pyr, p1, ref):
+        """NCC test of the patches at p1 against their references: (passes, current patches)."""
+        cur = self._patches(pyr, p1)
+        return np.einsum('ij,ij->i', cur, ref) >= self.ncc_threshold, cur
+
+    def _track(self, pyr):
+        """Forward-backward LK from the previous frame to this one, then the purity checks."""
+        p1, ok, fb, err1 = self._lk(pyr, self._pts, self.win_size)
         age = self._age + 1
         ref = self._ref
+        checked = np.zeros(ok.shape, bool)
+        cur = np.empty_like(ref)
         if self.ncc_threshold > 0 and np.any(ok):
-            cur = self._patches(pyr, p1[ok])
-            keep = np.einsum('ij,ij->i', cur, ref[ok]) >= self.ncc_threshold
+            idx = np.flatnonzero(ok)
+            checked[idx], cur[idx] = self._similar(pyr, p1[idx], ref[idx])
+        else:
+            checked = ok.copy()
+        retry = np.flatnonzero(~checked)
+        if self.retry_win_size > 0 and retry.size:
+            # Second chance in a small window for the tracks the big one lost or moved off
+            # their point: near a second surface (a spot crossing another, an occluding edge)
+            # the big window's solution is pulled towards the other texture.
+            q1, qok, qfb, qerr = self._lk(pyr, self._pts[retry], self.retry_win_size)
+            if self.ncc_threshold > 0 and np.any(qok):
+                qi = np.flatnonzero(qok)
+                qok[qi], qcur = self._similar(pyr, q1[qi], ref[retry[qi]])
+                cur[retry[qi]] = qcur
+            good = retry[qok]
+            p1[good], fb[good], err1[good] = q1[qok], qfb[qok], qerr[qok]
+            ok[good] = checked[good] = True
+        n_lk = int(np.count_nonzero(ok))
+        if self.ncc_threshold > 0:
             # Renew the reference of verified tracks every ncc_refresh frames: slow, smooth
             # appearance change (rotation, foreshortening) passes, a new surface does not.
-            renew = keep & (age[ok] % max(self.ncc_refresh, 1) == 0)
+            renew = checked & (age % max(self.ncc_refresh, 1) == 0)
             # In place: the caller keeps only ref[ok], a new array.
-            ref[np.flatnonzero(ok)[renew]] = cur[renew]
-            ok[np.flatnonzero(ok)[~keep]] = False
+            ref[renew] = cur[renew]
+            ok &= checked
         self.n_dissimilar_ = n_lk - int(np.count_nonzero(ok))
         n_checked = int(np.count_nonzero(ok))
         if self.merge_distance > 0 and n_checked > 1:
@@ -130,7 +160,7 @@ class KLTTracker:
         self.n_merged_ = n_checked - int(np.count_nonzero(ok))
         # Half the round-trip error estimates one leg's error; the LK residual (mean absolute
         # grey-level difference in the window) adds texture-dependent noise, ~1 px per 50 levels.
-        inst = np.sqrt((0.5 * fb[ok]) ** 2 + (err1.ravel()[ok] / 50.0) ** 2)
+        inst = np.sqrt((0.5 * fb[ok]) ** 2 + (err1[ok] / 50.0) ** 2)
         a = self.sigma_smoothing
         sigma = (1.0 - a) * self._sigma[ok] + a * inst
         self.n_lost_ = int(np.count_nonzero(~ok))
