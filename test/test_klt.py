@@ -200,3 +200,41 @@ def test_ncc_patch_can_change_between_frames():
     tracker.ncc_patch = 7
     again = tracker.step(_shifted(tex, 0.5, 0))['id']
     assert np.isin(ids, again).mean() > 0.9
+
+
+def _passing_spots(k, sep, sigma=1.8):
+    """Two Gaussian spots added onto a dark image, passing each other sep px apart (transparent scenes)."""
+    yy, xx = np.mgrid[0:100, 0:160].astype(np.float32)
+    img = np.full((100, 160), 18.0, np.float32)
+    spots = np.array([(40 + 1.5 * k, 50.0), (120 - 1.5 * k, 50.0 + sep)])
+    for (x, y), a in zip(spots, (160, 190)):
+        img += a * np.exp(-((xx - x) ** 2 + (yy - y) ** 2) / (2 * sigma ** 2))
+    img += np.random.default_rng(k).normal(0, 2.0, img.shape)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8), spots
+
+
+def _spot_run(tracker, sep=8.0, frames=54):
+    """(ids alive from the first frame to the last, worst distance of a track from its own spot)."""
+    feats = tracker.step(_passing_spots(0, sep)[0])
+    own = {}
+    survivors = set(feats['id'].tolist())
+    worst = 0.0
+    for k in range(1, frames):
+        img, spots = _passing_spots(k, sep)
+        feats = tracker.step(img)
+        for i, u, v in zip(feats['id'].tolist(), feats['u'], feats['v']):
+            d = np.linalg.norm(spots - [u, v], axis=1)
+            own.setdefault(i, int(np.argmin(d)))
+            worst = max(worst, float(d[own[i]]))
+        survivors &= set(feats['id'].tolist())
+    return survivors, worst
+
+
+def test_spots_passing_close_keep_their_tracks_through_a_second_try_in_a_small_window():
+    # 8 px apart, each spot enters the other's 15 px LK window and appearance patch: the big
+    # window's solution is pulled off the spot and the appearance check retires both tracks.
+    survivors, _ = _spot_run(KLTTracker(max_features=10, min_features=2, retry_win_size=0))
+    assert not survivors
+    # The 7 px second try stays on each spot and passes the same check.
+    survivors, worst = _spot_run(KLTTracker(max_features=10, min_features=2))
+    assert len(survivors) == 2 and worst < 2.0, (survivors, worst)    # measured 1.44 px

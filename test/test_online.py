@@ -26,11 +26,12 @@ class Scene:
 
 
 def make_scene(n_frames=300, seed=0, points=(150, 100, 80), enter=(0, 0, 100), leave=(None, None, 230),
-               churn=0.01, noise=0.5, scale=200.0):
+               churn=0.01, noise=0.5, scale=200.0, flat=(), spread=0.6):
     """Rigid bodies seen by a scaled-orthographic camera, features dying and being replaced.
 
     Object k exists from frame enter[k] to leave[k]; each frame a fraction `churn` of its
-    features dies and as many new ones (new ids) are born on the same body.
+    features dies and as many new ones (new ids) are born on the same body. Bodies in `flat`
+    are planes (local z = 0); bodies start within +-spread of the image centre (scaled).
     """
     rng = np.random.default_rng(seed)
     K = len(points)
@@ -44,7 +45,7 @@ def make_scene(n_frames=300, seed=0, points=(150, 100, 80), enter=(0, 0, 100), l
     wobble = rng.uniform(0.2, 0.4, K)
     periods = rng.permutation(np.linspace(24.0, 48.0, K))
     phases = rng.uniform(0, 2 * np.pi, K)
-    start = rng.uniform(-0.6, 0.6, (K, 3)) * [1, 1, 0]
+    start = rng.uniform(-spread, spread, (K, 3)) * [1, 1, 0]
     vel = rng.normal(scale=0.004, size=(K, 3)) * [1, 1, 0]
     sway = rng.normal(scale=0.1, size=(K, 3)) * [1, 1, 0]
     bodies, owner, born = [], [], []
@@ -65,7 +66,7 @@ def make_scene(n_frames=300, seed=0, points=(150, 100, 80), enter=(0, 0, 100), l
             new = np.arange(next_id, next_id + n_new)
             next_id += n_new
             for i, p in zip(new, rng.uniform(-0.5, 0.5, (n_new, 3))):
-                local[int(i)] = p
+                local[int(i)] = p * [1, 1, 0] if k in flat else p
             alive[k] = np.concatenate([ids, new])
         f_ids, f_u, f_v, f_t = [], [], [], []
         waves = np.sin(2 * np.pi * f / periods + phases)
@@ -362,3 +363,61 @@ def test_split_gain_is_noise_for_an_affine_body_and_large_under_perspective(dept
     assert low <= gain <= high, gain
     # Only the groups asked for are split.
     assert _split_gains(W, np.zeros(W.shape[1], np.int64), 1, groups=[])[0] == 0.0
+
+
+def _young_feature_accuracy(seg, scene, ages=(1, 2), skip=30):
+    """{age: (fraction unassigned, fraction right)} of features seen for exactly `age` frames."""
+    first, counts = {}, {a: [0, 0, 0] for a in ages}
+    for f in range(len(scene.ids)):
+        for i in scene.ids[f].tolist():
+            first.setdefault(i, f)
+        out = seg.process(scene.ids[f], scene.u[f], scene.v[f], None, scene.stamps[f])
+        if out is None or f < skip:
+            continue
+        truth = dict(zip(scene.ids[f].tolist(), scene.truth[f].tolist()))
+        # Each output id stands for the true object most of its features lie on.
+        owner = {int(lab): np.bincount([truth[i] for i in out.ids[out.labels == lab].tolist()]).argmax()
+                 for lab in np.unique(out.labels[out.labels >= 0])}
+        for i, lab in zip(out.ids.tolist(), out.labels.tolist()):
+            age = f - first[i] + 1
+            if age in counts:
+                c = counts[age]
+                c[0] += 1
+                c[1] += lab < 0
+                c[2] += lab >= 0 and owner[lab] == truth[i]
+    return {a: (u / n, right / n) for a, (n, u, right) in counts.items()}
+
+
+def test_features_in_their_second_frame_are_labelled_by_how_they_moved():
+    # Two intermingled bodies, 5 % of the features replaced every frame: a newborn feature's
+    # image neighbours belong to either body; from its second frame its motion tells.
+    scene = make_scene(n_frames=80, seed=1, points=(120, 100), enter=(0, 0), leave=(None, None),
+                       noise=0.3, churn=0.05, spread=0.0)
+    seg = OnlineSegmenter(segmenter_factory=oracle_factory(scene), min_frames=10, compute_poses=False)
+    acc = _young_feature_accuracy(seg, scene)
+    assert acc[2][1] >= 0.95, acc              # measured 0.98
+    assert acc[2][1] > acc[1][1] + 0.1, acc    # by position alone: 0.77
+    # young_confidence above 1 turns the vote off: those features stay unassigned.
+    off = OnlineSegmenter(segmenter_factory=oracle_factory(scene), min_frames=10, compute_poses=False,
+                          young_confidence=1.01)
+    assert _young_feature_accuracy(off, scene)[2] == (1.0, 0.0)
+
+
+def test_a_plane_is_posed_over_the_longer_pose_history():
+    # A plane's tilt is poorly fixed by one 30-frame window (C-K section 8); over the 60 frames
+    # of pose_history the 30-frame relative rotation is several times more accurate.
+    from ms_ros.core.replay_scoring import pose_error_summary
+    errors = {}
+    for seed in (1, 2, 3):
+        scene = make_scene(n_frames=100, seed=seed, points=(120, 100), enter=(0, 0), leave=(None, None),
+                           noise=0.3, churn=0.005, flat=(0,))
+        for history in (0, 60):
+            seg = OnlineSegmenter(segmenter_factory=oracle_factory(scene), min_frames=10,
+                                  camera_model='orthographic', pose_history=history)
+            score = pose_error_summary(pose_frames(run(seg, scene)[0], scene), lag=30)
+            errors[seed, history] = [o['median'] for o in score['per_object']]
+    # Measured: plane 2.35 / 0.79 / 3.62 deg over the window alone, 0.18 / 0.49 / 0.14 over 60.
+    assert all(errors[s, 60][0] < 1.0 for s in (1, 2, 3)), errors
+    assert np.mean([errors[s, 0][0] for s in (1, 2, 3)]) > 3 * np.mean([errors[s, 60][0] for s in (1, 2, 3)])
+    # The box (rank 3) is not made worse.
+    assert all(errors[s, 60][1] < 0.3 for s in (1, 2, 3)), errors

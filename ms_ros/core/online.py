@@ -194,6 +194,21 @@ def _prime_method(method):
 
 
 
+# Largest angle, degrees, between a longer span's and the window's own turn over the window for
+# the longer span to replace it (a wrong tilt branch of a plane is off by tens of degrees).
+_LONG_AGREEMENT_DEG = 10.0
+
+
+def _turn_disagreement_deg(Ra, Rb):
+    """Angle between the turns Ra[-1] Ra[0]^T and Rb[-1] Rb[0]^T, the nearer of the depth mirrors."""
+    a = Ra[-1] @ Ra[0].T
+    b = Rb[-1] @ Rb[0].T
+    mirror = np.diag([1.0, 1.0, -1.0])
+    angles = [np.degrees(np.arccos(np.clip((np.trace(x.T @ b) - 1.0) / 2.0, -1.0, 1.0)))
+              for x in (a, mirror @ a @ mirror)]
+    return float(min(angles))
+
+
 class OnlineSegmenter:
     """Per-frame labels and poses from a sliding window and a batch segmenter run every `run_every` frames.
 
@@ -723,14 +738,17 @@ class OnlineSegmenter:
             return inc
         return None
 
-    def _long_window(self, obj_ids, need, span, degenerate):
+    def _long_window(self, obj_ids, need, span, degenerate, R_short):
         """window_motion of an object over the longest span of the pose history that `need` of its
-        features cover, if longer than `span` and of the same degeneracy as the window's fit:
-        (R_w, t, motion, stamps, ids, sigma) or None.
+        features cover, if longer than `span`, of the same degeneracy as the window's fit and
+        agreeing with its rotation R_short over the window: (R_w, t, motion, stamps, ids, sigma)
+        or None.
 
         One window sees an object turn little, which fixes its depths (and a plane's tilt,
         section 8) poorly; a longer span fixes them better, unless the tracks that cover it are
-        a flatter part of the body (one face of a box): then it is not used.
+        a flatter part of the body (one face of a box), or a plane's tilt branch was chosen
+        differently over the longer span (it turned through the fronto-parallel view): then
+        the window's fit stands.
         """
         hist = self._pose_window
         if hist is None or hist.fill <= span:
@@ -748,6 +766,8 @@ class OnlineSegmenter:
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
             return None
         if R_w is None or motion.degenerate != degenerate or not np.all(np.isfinite(t)):
+            return None
+        if R_short is not None and _turn_disagreement_deg(R_w[-span:], R_short) > _LONG_AGREEMENT_DEG:
             return None
         return R_w, t, motion, hist.stamps[-long_span:], hist.ids[members], sigma
 
@@ -805,7 +825,7 @@ class OnlineSegmenter:
                 # camera's scale changes too much for that.)
                 if motion is not None and (motion.degenerate == 'general' or (
                         motion.degenerate == 'planar' and self.camera_model == 'orthographic')):
-                    longer = self._long_window(check.ids[in_obj], need, span, motion.degenerate)
+                    longer = self._long_window(check.ids[in_obj], need, span, motion.degenerate, R_w)
                     if longer is not None:
                         R_w, win_t, motion, win_stamps, member_ids, sigma = longer
                         translations[k] = win_t[-1]

@@ -62,8 +62,8 @@ PARAMS = (
           range=(1, 1000)),
     Param('merge_distance', 0.0, 'drop both of two tracks closer than this (pixels, 0 = off)',
           range=(0.0, 100.0)),
-    Param('retry_win_size', 7, 'Lucas-Kanade window of the second try for tracks the first lost or that '
-          'failed the appearance check (pixels, 0 = off)', range=(0, 101), check=_odd_or_zero),
+    Param('retry_win_size', 7, 'Lucas-Kanade window of a second try for tracks that fail the appearance '
+          'check (pixels, 0 = off)', range=(0, 101), check=_odd_or_zero),
 )
 _KLT_PARAMS = ('max_features', 'min_features', 'quality_level', 'min_distance', 'block_size',
                'win_size', 'max_level', 'fb_threshold', 'sigma_floor', 'ncc_threshold', 'ncc_patch',

@@ -130,19 +130,20 @@ class KLTTracker:
             checked[idx], cur[idx] = self._similar(pyr, p1[idx], ref[idx])
         else:
             checked = ok.copy()
-        retry = np.flatnonzero(~checked)
-        if self.retry_win_size > 0 and retry.size:
-            # Second chance in a small window for the tracks the big one lost or moved off
-            # their point: near a second surface (a spot crossing another, an occluding edge)
-            # the big window's solution is pulled towards the other texture.
+        # Second chance in a small window for the tracks LK kept but the appearance check
+        # refused: near a second surface (a spot crossing another, an occluding edge) the big
+        # window's solution is pulled towards the other texture although the point is still
+        # there. (A track LK itself lost is not retried: its round trip already disagreed.)
+        retry = np.flatnonzero(ok & ~checked)
+        if self.retry_win_size > 0 and self.ncc_threshold > 0 and retry.size:
             q1, qok, qfb, qerr = self._lk(pyr, self._pts[retry], self.retry_win_size)
-            if self.ncc_threshold > 0 and np.any(qok):
+            if np.any(qok):
                 qi = np.flatnonzero(qok)
                 qok[qi], qcur = self._similar(pyr, q1[qi], ref[retry[qi]])
                 cur[retry[qi]] = qcur
             good = retry[qok]
             p1[good], fb[good], err1[good] = q1[qok], qfb[qok], qerr[qok]
-            ok[good] = checked[good] = True
+            checked[good] = True
         n_lk = int(np.count_nonzero(ok))
         if self.ncc_threshold > 0:
             # Renew the reference of verified tracks every ncc_refresh frames: slow, smooth
