@@ -26,3 +26,6 @@ tracker_node:
     ncc_refresh: 10                       # frames between renewals of the verified appearance
     merge_distance: 0.0                   # px: drop both of two closer tracks (0 = off)
     retry_win_size: 7                     # px, odd: LK window of the second try (0 = off)
+    affine_patch: 15                      # px, odd: template aligned each frame against drift (0 = off)
+    affine_ncc: 0.85                      # correlation an alignment needs to move the track
+    affine_max_shift: 1.0                 # px: largest move of an alignment from the LK position

@@ -233,8 +233,38 @@ def _spot_run(tracker, sep=8.0, frames=54):
 def test_spots_passing_close_keep_their_tracks_through_a_second_try_in_a_small_window():
     # 8 px apart, each spot enters the other's 15 px LK window and appearance patch: the big
     # window's solution is pulled off the spot and the appearance check retires both tracks.
-    survivors, _ = _spot_run(KLTTracker(max_features=10, min_features=2, retry_win_size=0))
+    # (Without the affine drift correction, which on its own keeps these two centred.)
+    survivors, _ = _spot_run(KLTTracker(max_features=10, min_features=2, retry_win_size=0, affine_patch=0))
     assert not survivors
     # The 7 px second try stays on each spot and passes the same check.
-    survivors, worst = _spot_run(KLTTracker(max_features=10, min_features=2))
+    survivors, worst = _spot_run(KLTTracker(max_features=10, min_features=2, affine_patch=0))
     assert len(survivors) == 2 and worst < 2.0, (survivors, worst)    # measured 1.44 px
+    # The default tracker (second try and affine alignment) keeps both, on their spots.
+    survivors, worst = _spot_run(KLTTracker(max_features=10, min_features=2))
+    assert len(survivors) == 2 and worst < 0.5, (survivors, worst)    # measured 0.19 px
+
+
+def _turning_texture_drift(**kw):
+    """Median distance (pixels, in the image) from its surface point of every track 40+ frames old,
+    on a texture turning 0.4 deg and growing 0.3 % per frame about the image centre."""
+    tex = _texture(5).astype(np.float32)
+    tracker = KLTTracker(max_features=150, **kw)
+    born, errors = {}, []
+    for k in range(60):
+        M = cv2.getRotationMatrix2D((160.0, 120.0), 0.4 * k, 1.0 + 0.003 * k)
+        img = cv2.warpAffine(tex, M, (320, 240), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        feats = tracker.step(img.astype(np.uint8))
+        back = cv2.invertAffineTransform(M)
+        for i, u, v in zip(feats['id'].tolist(), feats['u'], feats['v']):
+            src = back @ [u, v, 1.0]              # the texture point the track is on now
+            k0, src0 = born.setdefault(i, (k, src))
+            if k - k0 >= 40:
+                errors.append(np.linalg.norm(src - src0) * (1.0 + 0.003 * k))
+    return float(np.median(errors))
+
+
+def test_affine_alignment_to_the_first_appearance_removes_drift():
+    plain = _turning_texture_drift(affine_patch=0)
+    aligned = _turning_texture_drift()
+    assert plain > 0.3, plain          # measured 0.53 px: LK alone drifts on a turning surface
+    assert aligned < 0.1, aligned      # measured 0.014 px

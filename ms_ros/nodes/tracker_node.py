@@ -64,10 +64,16 @@ PARAMS = (
           range=(0.0, 100.0)),
     Param('retry_win_size', 7, 'Lucas-Kanade window of a second try for tracks that fail the appearance '
           'check (pixels, 0 = off)', range=(0, 101), check=_odd_or_zero),
+    Param('affine_patch', 15, 'side of the first-appearance template each track is aligned to under an '
+          'affine warp every frame, against drift (pixels, 0 = off)', range=(0, 51), check=_odd_or_zero),
+    Param('affine_ncc', 0.85, 'correlation an affine alignment must reach to move the track', range=(0.0, 1.0)),
+    Param('affine_max_shift', 1.0, 'largest move (pixels) an affine alignment may make from the LK position',
+          range=(0.0, 100.0)),
 )
 _KLT_PARAMS = ('max_features', 'min_features', 'quality_level', 'min_distance', 'block_size',
                'win_size', 'max_level', 'fb_threshold', 'sigma_floor', 'ncc_threshold', 'ncc_patch',
-               'ncc_refresh', 'merge_distance', 'retry_win_size')
+               'ncc_refresh', 'merge_distance', 'retry_win_size', 'affine_patch', 'affine_ncc',
+               'affine_max_shift')
 
 
 def _check_combination(values):

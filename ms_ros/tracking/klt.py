@@ -4,6 +4,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from msg_conversions.clouds import FEATURE_DTYPE
+from ms_ros.tracking import affine_refine
 
 # Ids are uint32 on the wire; a tracker would need 4e9 new features to wrap.
 _MAX_ID = np.iinfo(np.uint32).max
@@ -28,7 +29,17 @@ class KLTTracker:
     and tracks closer than `merge_distance` pixels, which cannot both be right,
     are both dropped. 0 turns either check off. The Lucas-Kanade window is 15
     pixels rather than OpenCV's 21: a smaller window near an occluding edge or
-    between transparent spots is less often dominated by the other surface.
+    between transparent spots is less often dominated by the other surface; a
+    track that fails the appearance check gets a second try in a `retry_win_size`
+    window before it is retired.
+
+    Drift: translation-only LK follows a turning surface's gradient-weighted
+    centre, not the point, by the same small amount every frame (0.15-0.3 px per
+    10 frames on the synthetic boxes). With `affine_patch` > 0 every track is
+    registered each frame to its first appearance (an `affine_patch` square)
+    under an affine warp (Shi & Tomasi 1994; affine_refine.py), which removes it;
+    an alignment that fails (correlation below `affine_ncc`, or a shift beyond
+    `affine_max_shift` px from LK's answer) keeps LK's position for that frame.
     """
 
     def __init__(self, max_features=300, min_features=None, quality_level=0.01,
@@ -36,7 +47,8 @@ class KLTTracker:
                  fb_threshold=1.0, sigma_floor=0.1, sigma_smoothing=0.3,
                  max_iterations=20, epsilon=0.03, border=2,
                  ncc_threshold=0.8, ncc_patch=11, ncc_refresh=10, merge_distance=0.0,
-                 retry_win_size=7):
+                 retry_win_size=7, affine_patch=15, affine_ncc=0.85, affine_iterations=5,
+                 affine_max_shift=1.0):
         self.max_features = int(max_features)
         self.min_features = int(0.8 * self.max_features if min_features is None else min_features)
         self.quality_level = float(quality_level)
@@ -55,6 +67,10 @@ class KLTTracker:
         self.ncc_refresh = int(ncc_refresh)
         self.merge_distance = float(merge_distance)
         self.retry_win_size = int(retry_win_size)
+        self.affine_patch = int(affine_patch)
+        self.affine_ncc = float(affine_ncc)
+        self.affine_iterations = int(affine_iterations)
+        self.affine_max_shift = float(affine_max_shift)
         self._next_id = 0
         self.reset()
 
@@ -67,6 +83,8 @@ class KLTTracker:
         self._sigma = np.empty(0, np.float32)
         self._ref = None  # (N, P*P) reference patches, sized lazily (ncc_patch may change)
         self._age = np.empty(0, np.int64)
+        self._tmpl = None  # (N, G) first appearances for the affine drift correction, lazily sized
+        self._warp = np.empty((0, 2, 2))
         self.n_lost_ = 0
         self.n_dissimilar_ = 0
         self.n_merged_ = 0
@@ -166,7 +184,36 @@ class KLTTracker:
         sigma = (1.0 - a) * self._sigma[ok] + a * inst
         self.n_lost_ = int(np.count_nonzero(~ok))
         return (p1[ok], self._ids[ok], np.maximum(sigma, self.sigma_floor).astype(np.float32),
-                ref[ok], age[ok])
+                ref[ok], age[ok], np.flatnonzero(ok))
+
+    def _correct_drift(self, gray, pts, tmpl, warp, grid):
+        """Tracks registered to their first appearance under an affine warp (affine_refine).
+
+        A track whose aligned patch no longer matches its template (affine_ncc), or whose warp
+        has stretched far from a similarity of its start, keeps the LK position and takes its
+        current appearance as the new template.
+        """
+        if pts.shape[0] == 0:
+            return pts, tmpl, warp
+        img = gray.astype(np.float32)
+        p, A, ncc = affine_refine.align(img, affine_refine.gradients(gray), tmpl, pts, warp, grid,
+                                        iterations=self.affine_iterations, max_shift=self.affine_max_shift)
+        sv = np.linalg.svd(A, compute_uv=False)
+        similar = (sv[:, 0] < 1.5) & (sv[:, 1] > 0.67)
+        good = (ncc >= self.affine_ncc) & similar
+        out = pts.copy()
+        out[good] = p[good].astype(np.float32)
+        warp = np.where(good[:, None, None], A, warp)
+        # A failed alignment keeps LK's position and tries again from the same template next
+        # frame; only a warp stretched far from its start takes the current appearance anew.
+        renew = np.flatnonzero(~similar)
+        warp[renew] = np.eye(2)
+        if renew.size:
+            tmpl = tmpl.copy()
+            tmpl[renew] = affine_refine.sample(img, out[renew], np.tile(np.eye(2, dtype=np.float32),
+                                                                        (renew.size, 1, 1)), grid)
+        self.n_realigned_ = int(np.count_nonzero(good))
+        return out, tmpl, warp
 
     def _detect(self, gray, pts):
         """New Shi-Tomasi corners at least min_distance from every existing track."""
@@ -205,10 +252,22 @@ class KLTTracker:
             self._ref = self._patches(gray if self._prev is None else self._prev, self._pts)
         pyr = gray
         self.n_lost_ = self.n_dissimilar_ = self.n_merged_ = 0
+        affine = self.affine_patch > 0
+        grid = affine_refine.template_grid(self.affine_patch) if affine else None
+        if affine and (self._tmpl is None or self._tmpl.shape[1] != grid.shape[0]):
+            # First frame, or affine_patch changed: templates from the frame the points are in.
+            src = gray if self._prev is None else self._prev
+            self._tmpl = affine_refine.sample(src.astype(np.float32), self._pts,
+                                              np.tile(np.eye(2, dtype=np.float32), (self._pts.shape[0], 1, 1)), grid)
+            self._warp = np.tile(np.eye(2), (self._pts.shape[0], 1, 1))
         if self._prev is not None and self._pts.shape[0]:
-            pts, ids, sigma, ref, age = self._track(pyr)
+            pts, ids, sigma, ref, age, kept = self._track(pyr)
+            if affine:
+                pts, tmpl, warp = self._correct_drift(gray, pts, self._tmpl[kept], self._warp[kept], grid)
         else:
             pts, ids, sigma, ref, age = self._pts, self._ids, self._sigma, self._ref, self._age
+            if affine:
+                tmpl, warp = self._tmpl, self._warp
         self.n_detected_ = 0
         if pts.shape[0] < self.min_features:
             new = self._detect(gray, pts).astype(np.float32)
@@ -220,10 +279,17 @@ class KLTTracker:
             sigma = np.concatenate([sigma, np.full(n, max(self.sigma_floor, 0.5), np.float32)])
             ref = np.concatenate([ref, self._patches(gray, new)])
             age = np.concatenate([age, np.zeros(n, np.int64)])
+            if affine:
+                eye = np.tile(np.eye(2), (n, 1, 1))
+                tmpl = np.concatenate([tmpl, affine_refine.sample(gray.astype(np.float32), new,
+                                                                  eye.astype(np.float32), grid)])
+                warp = np.concatenate([warp, eye])
             self._next_id += n
             self.n_detected_ = n
         self._prev, self._pts, self._ids, self._sigma = pyr, pts, ids, sigma
         self._ref, self._age = ref, age
+        if affine:
+            self._tmpl, self._warp = tmpl, warp
         out = np.empty(ids.size, FEATURE_DTYPE)
         out['id'] = ids
         out['u'] = pts[:, 0]
