@@ -24,9 +24,11 @@ def sample(image, pts, A, grid):
     n = pts.shape[0]
     if n == 0:
         return np.zeros((0, grid.shape[0]), np.float32)
-    xy = np.einsum('nij,gj->ngi', A, grid) + pts[:, None, :]           # (N, G, 2)
-    mx = np.ascontiguousarray(xy[..., 0], np.float32)
-    my = np.ascontiguousarray(xy[..., 1], np.float32)
+    A = np.asarray(A, np.float32)
+    pts = np.asarray(pts, np.float32)
+    gx, gy = grid[None, :, 0], grid[None, :, 1]
+    mx = np.ascontiguousarray(A[:, 0, 0, None] * gx + A[:, 0, 1, None] * gy + pts[:, 0, None])
+    my = np.ascontiguousarray(A[:, 1, 0, None] * gx + A[:, 1, 1, None] * gy + pts[:, 1, None])
     return cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
@@ -51,23 +53,21 @@ def align(image, grads, templates, pts, A, grid, iterations=5, max_shift=2.0, da
     n, G = templates.shape
     if n == 0:
         return p, A, np.zeros(0)
-    T = templates.astype(np.float64)
-    gx, gy = grid[:, 0].astype(np.float64), grid[:, 1].astype(np.float64)
+    T = templates.astype(np.float32)
+    gx, gy = grid[:, 0], grid[:, 1]
     gain = np.ones(n)
     bias = np.zeros(n)
     Ix, Iy = grads
     for _ in range(int(iterations)):
-        Af = A.astype(np.float32)
-        pf = p.astype(np.float32)
-        I = sample(image, pf, Af, grid).astype(np.float64)
-        dx = sample(Ix, pf, Af, grid).astype(np.float64)
-        dy = sample(Iy, pf, Af, grid).astype(np.float64)
-        # d I(A g + p) / d(a11, a12, a21, a22, px, py), then gain and bias.
-        J = np.stack([dx * gx, dx * gy, dy * gx, dy * gy, dx, dy, -T, -np.ones_like(T)], axis=2)
-        r = I - gain[:, None] * T - bias[:, None]
-        H = np.einsum('ngi,ngj->nij', J, J)
+        I = sample(image, p, A, grid)
+        dx = sample(Ix, p, A, grid)
+        dy = sample(Iy, p, A, grid)
+        # d I(A g + p) / d(a11, a12, a21, a22, px, py), then gain and bias: (N, 8, G).
+        J = np.stack([dx * gx, dx * gy, dy * gx, dy * gy, dx, dy, -T, -np.ones_like(T)], axis=1)
+        r = I - gain[:, None].astype(np.float32) * T - bias[:, None].astype(np.float32)
+        H = np.matmul(J, J.transpose(0, 2, 1)).astype(np.float64)            # batched BLAS
         H += damping * np.trace(H, axis1=1, axis2=2)[:, None, None] / 8.0 * np.eye(8)
-        b = -np.einsum('ngi,ng->ni', J, r)
+        b = -np.matmul(J, r[:, :, None])[..., 0].astype(np.float64)
         try:
             step = np.linalg.solve(H, b[..., None])[..., 0]
         except np.linalg.LinAlgError:
@@ -79,9 +79,9 @@ def align(image, grads, templates, pts, A, grid, iterations=5, max_shift=2.0, da
         p += step[:, 4:6]
         gain += step[:, 6]
         bias += step[:, 7]
-    I = sample(image, p.astype(np.float32), A.astype(np.float32), grid).astype(np.float64)
+    I = sample(image, p, A, grid).astype(np.float64)
     Ic = I - I.mean(axis=1, keepdims=True)
-    Tc = T - T.mean(axis=1, keepdims=True)
+    Tc = T.astype(np.float64) - T.mean(axis=1, keepdims=True)
     ncc = np.sum(Ic * Tc, axis=1) / np.maximum(np.linalg.norm(Ic, axis=1) * np.linalg.norm(Tc, axis=1), 1e-9)
     bad = (~np.all(np.isfinite(p), axis=1) | ~np.all(np.isfinite(A), axis=(1, 2))
            | (np.linalg.norm(p - pts0, axis=1) > max_shift))

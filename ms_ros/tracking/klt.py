@@ -47,7 +47,7 @@ class KLTTracker:
                  fb_threshold=1.0, sigma_floor=0.1, sigma_smoothing=0.3,
                  max_iterations=20, epsilon=0.03, border=2,
                  ncc_threshold=0.8, ncc_patch=11, ncc_refresh=10, merge_distance=0.0,
-                 retry_win_size=7, affine_patch=15, affine_ncc=0.85, affine_iterations=5,
+                 retry_win_size=7, affine_patch=15, affine_ncc=0.85, affine_iterations=2,
                  affine_max_shift=1.0):
         self.max_features = int(max_features)
         self.min_features = int(0.8 * self.max_features if min_features is None else min_features)
