@@ -29,3 +29,4 @@ tracker_node:
     affine_patch: 15                      # px, odd: template aligned each frame against drift (0 = off)
     affine_ncc: 0.85                      # correlation an alignment needs to move the track
     affine_max_shift: 1.0                 # px: largest move of an alignment from the LK position
+    affine_every: 2                       # frames between alignments of one track (in turn)

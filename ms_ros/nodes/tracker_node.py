@@ -69,11 +69,12 @@ PARAMS = (
     Param('affine_ncc', 0.85, 'correlation an affine alignment must reach to move the track', range=(0.0, 1.0)),
     Param('affine_max_shift', 1.0, 'largest move (pixels) an affine alignment may make from the LK position',
           range=(0.0, 100.0)),
+    Param('affine_every', 2, 'each track is aligned every this many frames (in turn, by id)', range=(1, 1000)),
 )
 _KLT_PARAMS = ('max_features', 'min_features', 'quality_level', 'min_distance', 'block_size',
                'win_size', 'max_level', 'fb_threshold', 'sigma_floor', 'ncc_threshold', 'ncc_patch',
                'ncc_refresh', 'merge_distance', 'retry_win_size', 'affine_patch', 'affine_ncc',
-               'affine_max_shift')
+               'affine_max_shift', 'affine_every')
 
 
 def _check_combination(values):

@@ -48,7 +48,7 @@ class KLTTracker:
                  max_iterations=20, epsilon=0.03, border=2,
                  ncc_threshold=0.8, ncc_patch=11, ncc_refresh=10, merge_distance=0.0,
                  retry_win_size=7, affine_patch=15, affine_ncc=0.85, affine_iterations=2,
-                 affine_max_shift=1.0):
+                 affine_max_shift=1.0, affine_every=2):
         self.max_features = int(max_features)
         self.min_features = int(0.8 * self.max_features if min_features is None else min_features)
         self.quality_level = float(quality_level)
@@ -71,6 +71,8 @@ class KLTTracker:
         self.affine_ncc = float(affine_ncc)
         self.affine_iterations = int(affine_iterations)
         self.affine_max_shift = float(affine_max_shift)
+        self.affine_every = int(affine_every)
+        self._frame_count = 0
         self._next_id = 0
         self.reset()
 
@@ -186,27 +188,29 @@ class KLTTracker:
         return (p1[ok], self._ids[ok], np.maximum(sigma, self.sigma_floor).astype(np.float32),
                 ref[ok], age[ok], np.flatnonzero(ok))
 
-    def _correct_drift(self, gray, pts, tmpl, warp, grid):
+    def _correct_drift(self, gray, pts, ids, tmpl, warp, grid):
         """Tracks registered to their first appearance under an affine warp (affine_refine).
 
-        A track whose aligned patch no longer matches its template (affine_ncc), or whose warp
-        has stretched far from a similarity of its start, keeps the LK position and takes its
-        current appearance as the new template.
+        One track in `affine_every` is aligned per frame (by id, in turn): drift grows by a few
+        hundredths of a pixel per frame, so every other frame keeps it as small at half the
+        cost. A track whose alignment fails (affine_ncc, affine_max_shift) keeps the LK position
+        and tries again from the same template; one whose warp has stretched far from a
+        similarity of its start takes its current appearance as the new template.
         """
-        if pts.shape[0] == 0:
+        self._frame_count += 1
+        turn = np.flatnonzero((ids.astype(np.int64) + self._frame_count) % max(self.affine_every, 1) == 0)
+        if turn.size == 0:
             return pts, tmpl, warp
         img = gray.astype(np.float32)
-        p, A, ncc = affine_refine.align(img, affine_refine.gradients(gray), tmpl, pts, warp, grid,
-                                        iterations=self.affine_iterations, max_shift=self.affine_max_shift)
+        p, A, ncc = affine_refine.align(img, affine_refine.gradients(gray), tmpl[turn], pts[turn], warp[turn],
+                                        grid, iterations=self.affine_iterations, max_shift=self.affine_max_shift)
         sv = np.linalg.svd(A, compute_uv=False)
         similar = (sv[:, 0] < 1.5) & (sv[:, 1] > 0.67)
         good = (ncc >= self.affine_ncc) & similar
-        out = pts.copy()
-        out[good] = p[good].astype(np.float32)
-        warp = np.where(good[:, None, None], A, warp)
-        # A failed alignment keeps LK's position and tries again from the same template next
-        # frame; only a warp stretched far from its start takes the current appearance anew.
-        renew = np.flatnonzero(~similar)
+        out, warp = pts.copy(), warp.copy()
+        out[turn[good]] = p[good].astype(np.float32)
+        warp[turn[good]] = A[good]
+        renew = turn[~similar]
         warp[renew] = np.eye(2)
         if renew.size:
             tmpl = tmpl.copy()
@@ -263,7 +267,7 @@ class KLTTracker:
         if self._prev is not None and self._pts.shape[0]:
             pts, ids, sigma, ref, age, kept = self._track(pyr)
             if affine:
-                pts, tmpl, warp = self._correct_drift(gray, pts, self._tmpl[kept], self._warp[kept], grid)
+                pts, tmpl, warp = self._correct_drift(gray, pts, ids, self._tmpl[kept], self._warp[kept], grid)
         else:
             pts, ids, sigma, ref, age = self._pts, self._ids, self._sigma, self._ref, self._age
             if affine:
