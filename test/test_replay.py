@@ -350,3 +350,18 @@ def test_pipeline_runs_live_with_ros_args_and_stops_cleanly():
             proc.kill()
             raise
     assert proc.returncode == 0 and 'Traceback' not in err, err
+
+
+def test_the_segmenter_takes_the_bag_camera_unless_the_parameters_choose(capsys, tmp_path, repo_root):
+    # ms-synth records the scene's camera in the bag's metadata; a pinhole scene has no affine model.
+    assert replay.bag_camera_model(repo_root / 'bags' / 'transparent_features') == 'orthographic'
+    assert replay.bag_camera_model(repo_root / 'bags' / 'two_bodies') == 'weak-perspective'
+    assert replay.bag_camera_model(tmp_path) is None
+    res, _ = _replay_json(capsys, tmp_path, repo_root / 'bags' / 'transparent_features')
+    assert res['camera_model_from_bag'] == 'orthographic'
+    chosen = tmp_path / 'chosen.yaml'
+    chosen.write_text(FAST_PARAMS + '    camera_model: weak-perspective\n')
+    code, stdout, err = _run(capsys, repo_root / 'bags' / 'transparent_features', '--out', tmp_path / 'rec2',
+                             '--json', '--params', chosen)
+    assert code == 0, err
+    assert json.loads(stdout)['camera_model_from_bag'] is None

@@ -117,6 +117,30 @@ def _check_params(path):
         raise InputError(f'{p}: not a ROS parameter file (node_name: {{ros__parameters: ...}})')
 
 
+def _sets_parameter(path, name):
+    """Whether the parameter file at path sets `name` for any node."""
+    if not path:
+        return False
+    import yaml
+    data = yaml.safe_load(Path(path).read_text()) or {}
+    return any(name in (v.get('ros__parameters') or {}) for v in data.values() if isinstance(v, dict))
+
+
+def bag_camera_model(bag):
+    """The affine camera model a synthetic bag records in its metadata (ms_ros.camera_model), or None.
+
+    ms-synth writes the scene's camera there; a pinhole scene has no affine model of its own.
+    """
+    import yaml
+    meta = Path(bag) / 'metadata.yaml' if Path(bag).is_dir() else Path(bag).with_name('metadata.yaml')
+    try:
+        info = yaml.safe_load(meta.read_text())['rosbag2_bagfile_information']
+        model = (info.get('custom_data') or {}).get('ms_ros.camera_model')
+    except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError):
+        return None
+    return model if model in ('orthographic', 'weak-perspective') else None
+
+
 class Progress:
     """A one-line progress bar on stderr (only when it is a terminal)."""
 
@@ -284,8 +308,12 @@ def _run_nodes(args, reader, frame, frame_type, n_frames, out, recorded=None):
                 Parameter('compressed', value=frame_type.endswith('CompressedImage')),
                 Parameter('image_qos', value='reliable'),
                 Parameter('image_queue_depth', value=10)])
+        camera = None
         if segmenting:
-            _report_finished_frames(make(SegmentationNode, parameter_overrides=sim), player,
+            # The camera the bag says it was made with, unless the user's parameters choose.
+            camera = None if _sets_parameter(args.params, 'camera_model') else bag_camera_model(args.bag)
+            seg_params = sim + ([Parameter('camera_model', value=camera)] if camera else [])
+            _report_finished_frames(make(SegmentationNode, parameter_overrides=seg_params), player,
                                     executor)
         recorder = make(BagRecorder, parameter_overrides=sim + [
             Parameter('output', value=str(out)), Parameter('discovery_period', value=3600.0),
@@ -304,7 +332,8 @@ def _run_nodes(args, reader, frame, frame_type, n_frames, out, recorded=None):
             executor.add_node(node)
         return _play(args, context, executor, nodes, player, recorder, frame, n_frames,
                      LABELS_TOPIC if segmenting else FEATURES_TOPIC,
-                     segmenting or images, t_start) | {'segmenter': segmenting}
+                     segmenting or images, t_start) | {'segmenter': segmenting,
+                                                       'camera_model_from_bag': camera}
     finally:
         try:
             executor.shutdown(timeout_sec=1.0)
