@@ -238,7 +238,7 @@ def test_replay_image_bag_json(capsys, tmp_path, repo_root):
 def _scored(res):
     """The part of a replay result that score_recording computes."""
     run = {'bag', 'out', 'frames', 'frame_topic', 'seconds', 'fps', 'latency_ms', 'ack_timeouts',
-           'recorded', 'segmenter', 'bag_error'}
+           'recorded', 'segmenter', 'bag_error', 'camera_model_from_bag'}
     return {k: v for k, v in res.items() if k not in run}
 
 
