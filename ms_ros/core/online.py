@@ -706,16 +706,20 @@ class OnlineSegmenter:
         moving = np.flatnonzero(cur_run[young] >= 2)
         if W is not None and bases and moving.size and all(int(o) in bases for o in objs):
             L = W.shape[0] // 2
-            rows = np.array([L - 2, L - 1, 2 * L - 2, 2 * L - 1])
-            w = W[rows][:, cols[young[moving]]]
-            for j, obj in enumerate(objs):
-                mean, U, noise, _ = bases[int(obj)]
-                r = w - mean[rows, None]
-                Uo = U[rows]
-                coef, *_ = np.linalg.lstsq(Uo, r, rcond=None)
-                dof = max(rows.size - Uo.shape[1], 1)
-                e2 = np.sum((r - Uo @ coef) ** 2, axis=0)
-                log_post[moving, j] += -0.5 * e2 / noise ** 2 - dof * np.log(noise)
+            lengths = np.minimum(cur_run[young[moving]], L)
+            for length in np.unique(lengths):
+                group = moving[lengths == length]
+                # The u and v rows of the frames the track was seen in (its last `length`).
+                rows = np.concatenate([np.arange(L - length, L), np.arange(2 * L - length, 2 * L)])
+                w = W[rows][:, cols[young[group]]]
+                for j, obj in enumerate(objs):
+                    mean, U, noise, _ = bases[int(obj)]
+                    r = w - mean[rows, None]
+                    Uo = U[rows]
+                    coef, *_ = np.linalg.lstsq(Uo, r, rcond=None)
+                    dof = max(rows.size - Uo.shape[1], 1)
+                    e2 = np.sum((r - Uo @ coef) ** 2, axis=0)
+                    log_post[group, j] += -0.5 * e2 / noise ** 2 - dof * np.log(noise)
         log_post -= log_post.max(axis=1, keepdims=True)
         post = np.exp(log_post)
         post /= post.sum(axis=1, keepdims=True)
