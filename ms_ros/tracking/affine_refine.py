@@ -32,20 +32,31 @@ def sample(image, pts, A, grid):
     return cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
-def gradients(gray):
-    """(Ix, Iy) float32 central differences of a grey image (Scharr-smoothed, per pixel)."""
-    f = gray.astype(np.float32)
-    return (cv2.Scharr(f, cv2.CV_32F, 1, 0, scale=1.0 / 32.0),
-            cv2.Scharr(f, cv2.CV_32F, 0, 1, scale=1.0 / 32.0))
+def _sample_with_gradients(image, pts, A, size):
+    """(N, G) warped patch values and their image gradients (Ix, Iy) at the same points.
+
+    One remap of a template one texel wider all round; central differences along the template
+    axes give the gradient in template coordinates, A^T grad I, mapped back through A^-T.
+    """
+    n = pts.shape[0]
+    ext = sample(image, pts, A, template_grid(size + 2)).reshape(n, size + 2, size + 2)
+    I = ext[:, 1:-1, 1:-1].reshape(n, -1)
+    du = 0.5 * (ext[:, 1:-1, 2:] - ext[:, 1:-1, :-2]).reshape(n, -1)
+    dv = 0.5 * (ext[:, 2:, 1:-1] - ext[:, :-2, 1:-1]).reshape(n, -1)
+    inv_t = np.linalg.inv(np.asarray(A, np.float32)).transpose(0, 2, 1)      # A^-T
+    Ix = inv_t[:, 0, 0, None] * du + inv_t[:, 0, 1, None] * dv
+    Iy = inv_t[:, 1, 0, None] * du + inv_t[:, 1, 1, None] * dv
+    return I, Ix, Iy
 
 
-def align(image, grads, templates, pts, A, grid, iterations=5, max_shift=2.0, damping=1e-3):
+def align(image, templates, pts, A, grid, iterations=5, max_shift=2.0, damping=1e-3):
     """Gauss-Newton refinement of (p, A) so that image(A g + p) ~ gain * T(g) + bias.
 
-    image: float32 (H, W); grads: its (Ix, Iy); templates: (N, G) first appearances; pts: (N, 2)
-    starting positions (the LK estimates); A: (N, 2, 2) starting warps. Returns (pts, A, ncc)
-    with ncc the normalised cross-correlation of the aligned patch and its template. A feature
-    whose solution leaves max_shift pixels of its start, or whose steps fail, keeps its start.
+    image: float32 (H, W); templates: (N, G) first appearances on `grid` (template_grid);
+    pts: (N, 2) starting positions (the LK estimates); A: (N, 2, 2) starting warps. Returns
+    (pts, A, ncc) with ncc the normalised cross-correlation of the aligned patch and its
+    template. A feature whose solution leaves max_shift pixels of its start, or whose steps
+    fail, keeps its start.
     """
     pts0 = np.asarray(pts, np.float64)
     A0 = np.asarray(A, np.float64)
@@ -57,11 +68,9 @@ def align(image, grads, templates, pts, A, grid, iterations=5, max_shift=2.0, da
     gx, gy = grid[:, 0], grid[:, 1]
     gain = np.ones(n)
     bias = np.zeros(n)
-    Ix, Iy = grads
+    size = int(round(np.sqrt(G)))
     for _ in range(int(iterations)):
-        I = sample(image, p, A, grid)
-        dx = sample(Ix, p, A, grid)
-        dy = sample(Iy, p, A, grid)
+        I, dx, dy = _sample_with_gradients(image, p, A, size)
         # d I(A g + p) / d(a11, a12, a21, a22, px, py), then gain and bias: (N, 8, G).
         J = np.stack([dx * gx, dx * gy, dy * gx, dy * gy, dx, dy, -T, -np.ones_like(T)], axis=1)
         r = I - gain[:, None].astype(np.float32) * T - bias[:, None].astype(np.float32)

@@ -202,8 +202,8 @@ class KLTTracker:
         if turn.size == 0:
             return pts, tmpl, warp
         img = gray.astype(np.float32)
-        p, A, ncc = affine_refine.align(img, affine_refine.gradients(gray), tmpl[turn], pts[turn], warp[turn],
-                                        grid, iterations=self.affine_iterations, max_shift=self.affine_max_shift)
+        p, A, ncc = affine_refine.align(img, tmpl[turn], pts[turn], warp[turn], grid,
+                                        iterations=self.affine_iterations, max_shift=self.affine_max_shift)
         sv = np.linalg.svd(A, compute_uv=False)
         similar = (sv[:, 0] < 1.5) & (sv[:, 1] > 0.67)
         good = (ncc >= self.affine_ncc) & similar
