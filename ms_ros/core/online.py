@@ -343,7 +343,8 @@ class OnlineSegmenter:
         if not check.accepted:
             return None
         if self._pose_window is not None and self.compute_poses:
-            self._pose_window.push(check.ids, check.u, check.v, check.sigma, check.stamp)
+            # Frames the segmentation window has accepted and checked for a tracker restart.
+            self._pose_window.push(check.ids, check.u, check.v, check.sigma, check.stamp, check_restart=False)
         first = self.background != 'off' and not self._member_ids.size
         if self.window.fill < self.min_frames:
             if first and self._pending is None and self.window.fill >= self.min_track_frames:
@@ -758,14 +759,18 @@ class OnlineSegmenter:
         if hist is None or hist.fill <= span:
             return None
         cols = np.searchsorted(hist.ids, obj_ids)
-        run = np.minimum(hist.run_lengths()[cols], hist.fill)
+        X = hist.X[:, cols]
+        # Frames each of the object's features has been seen without a gap up to the newest.
+        seen = np.isfinite(X[::-1, :, 0])
+        run = np.where(seen.all(axis=0), seen.shape[0], np.argmin(seen, axis=0))
         long_span = int(np.sort(run)[::-1][need - 1])
         if long_span <= span:
             return None
-        members = cols[run >= long_span]
+        keep = run >= long_span
+        members = cols[keep]
         sigma = window_sigma(hist.sigma[members])
         try:
-            R_w, t, motion = window_motion(hist.X[-long_span:, members], self.camera_model, sigma,
+            R_w, t, motion = window_motion(X[-long_span:, keep], self.camera_model, sigma,
                                            return_motion=True)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
             return None

@@ -99,11 +99,12 @@ class SlidingWindow:
         return self._newest
 
     # -- update ----------------------------------------------------------
-    def push(self, ids, u, v, sigma=None, stamp=0):
+    def push(self, ids, u, v, sigma=None, stamp=0, check_restart=True):
         """Add one frame; returns a FrameCheck saying whether it was kept and what was dropped.
 
         A stamp older than the newest frame (a looped bag) resets the window first, and so
-        do feature ids that start again (a restarted tracker, see ids_restarted); the same
+        do feature ids that start again (a restarted tracker, see ids_restarted, unless
+        check_restart is False: a window fed frames another window has checked); the same
         stamp again is dropped as a duplicate.
         """
         stamp = int(stamp)
@@ -122,7 +123,7 @@ class SlidingWindow:
             self.dropped['reset'] += 1
             counts['reset'] = 1
             self.reset()
-        elif self._fill and self.ids_restarted(ids, u, v):
+        elif check_restart and self._fill and self.ids_restarted(ids, u, v):
             self.dropped['reset'] += 1
             self.dropped['id_restart'] += 1
             counts['reset'] = counts['id_restart'] = 1
