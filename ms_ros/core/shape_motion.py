@@ -113,7 +113,8 @@ def _planar_residual(G, l):
     """
     F = G.shape[0] // 3
     Gp, Gq, Gr = G[:F], G[F:2 * F], G[2 * F:]
-    p, q, r = np.split(G @ l, 3)
+    x = G @ l
+    p, q, r = x[:F], x[F:2 * F], x[2 * F:]
     h = 0.5 * (p - r)
     disc = np.sqrt(h * h + q * q)
     J = 0.5 * (Gp + Gr) + (0.5 * h[:, None] * (Gp - Gr) + q[:, None] * Gq) / np.maximum(disc, 1e-300)[:, None]
@@ -137,7 +138,7 @@ def _refine_planar(A, l, iterations=50, ftol=1e-8, xtol=1e-8):
     for _ in range(iterations):
         H, g = J.T @ J, J.T @ r
         try:
-            step = -np.linalg.solve(H + mu * np.diag(np.diag(H)), g)
+            step = -np.linalg.solve(H + mu * np.diag(H.diagonal()), g)
         except np.linalg.LinAlgError:
             break
         l_new = l + step
