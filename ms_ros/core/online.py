@@ -287,6 +287,7 @@ class OnlineSegmenter:
         # holds too little turn to fix depth, or a plane's tilt (section 8). 0 or <= F: off.
         self.pose_history = int(pose_history)
         self._pose_window = SlidingWindow(self.pose_history) if self.pose_history > self.F else None
+        self._long_general = set()     # objects whose last pose fit was rank 3 over the history
         self.associator = ObjectAssociator(min_overlap=min_overlap, memory=id_memory)
         self.segmenter_errors = 0
         self.last_error = None
@@ -308,6 +309,7 @@ class OnlineSegmenter:
         if hasattr(self, 'pose_chains'):
             self.pose_chains.reset()
             self._pose_models.clear()
+            self._long_general.clear()
 
     @property
     def model_order(self):
@@ -759,7 +761,7 @@ class OnlineSegmenter:
         if hist is None or hist.fill <= span:
             return None
         cols = np.searchsorted(hist.ids, obj_ids)
-        X = hist.X[:, cols]
+        X = hist.trajectories(obj_ids)
         # Frames each of the object's features has been seen without a gap up to the newest.
         seen = np.isfinite(X[::-1, :, 0])
         run = np.where(seen.all(axis=0), seen.shape[0], np.argmin(seen, axis=0))
@@ -823,21 +825,29 @@ class OnlineSegmenter:
                 member_ids = self.window.ids[members]
                 sigma = window_sigma(self.window.sigma[members])
                 motion = None
-                try:
-                    R_w, win_t, motion = window_motion(X[-span:, members], self.camera_model, sigma,
-                                                       return_motion=True)
-                    translations[k] = win_t[-1]
-                except (ValueError, ArithmeticError, np.linalg.LinAlgError):
-                    R_w = None
-                win_stamps = stamps[-span:]
-                # (A plane is solved orthographically: over a longer span a weak-perspective
-                # camera's scale changes too much for that.)
-                if motion is not None and (motion.degenerate == 'general' or (
-                        motion.degenerate == 'planar' and self.camera_model == 'orthographic')):
-                    longer = self._long_window(check.ids[in_obj], need, span, motion.degenerate, R_w)
-                    if longer is not None:
-                        R_w, win_t, motion, win_stamps, member_ids, sigma = longer
+                # A body whose last fit over the pose history was rank 3 is fitted there
+                # directly (one factorization, not two); the window's fit is the fallback.
+                longer = (self._long_window(check.ids[in_obj], need, span, 'general', None)
+                          if int(obj) in self._long_general else None)
+                if longer is None:
+                    try:
+                        R_w, win_t, motion = window_motion(X[-span:, members], self.camera_model, sigma,
+                                                           return_motion=True)
                         translations[k] = win_t[-1]
+                    except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+                        R_w = None
+                    win_stamps = stamps[-span:]
+                    # (A plane is solved orthographically: over a longer span a weak-perspective
+                    # camera's scale changes too much for that.)
+                    if motion is not None and (motion.degenerate == 'general' or (
+                            motion.degenerate == 'planar' and self.camera_model == 'orthographic')):
+                        longer = self._long_window(check.ids[in_obj], need, span, motion.degenerate, R_w)
+                self._long_general.discard(int(obj))
+                if longer is not None:
+                    R_w, win_t, motion, win_stamps, member_ids, sigma = longer
+                    translations[k] = win_t[-1]
+                    if motion.degenerate == 'general':
+                        self._long_general.add(int(obj))
                 if R_w is not None and not np.all(np.isfinite(R_w)):
                     R_w = None
                 if not np.all(np.isfinite(translations[k])):

@@ -224,6 +224,17 @@ class SlidingWindow:
         n = self._col_ids.size
         return self._data[self._chronological()][:, self._order[:n]]
 
+    def trajectories(self, ids):
+        """(fill, len(ids), 2) trajectories of the given ids, oldest frame first, NaN where unseen.
+
+        Only those columns are copied (X copies every column).
+        """
+        ids = np.asarray(ids, np.int64)
+        found, cols = self._find(ids)
+        out = np.full((self._fill, ids.size, 2), np.nan)
+        out[:, found] = self._data[:, cols[found]][self._chronological()]
+        return out
+
     @property
     def ids(self):
         """(N,) feature ids of the columns of X, ascending."""
