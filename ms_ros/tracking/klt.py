@@ -1,7 +1,6 @@
 """Pyramidal Lucas-Kanade feature tracker with persistent ids (plain class, OpenCV, no rclpy)."""
 import cv2
 import numpy as np
-from scipy.spatial import cKDTree
 
 from msg_conversions.clouds import FEATURE_DTYPE
 from ms_ros.tracking import affine_refine
@@ -175,6 +174,7 @@ class KLTTracker:
         self.n_dissimilar_ = n_lk - int(np.count_nonzero(ok))
         n_checked = int(np.count_nonzero(ok))
         if self.merge_distance > 0 and n_checked > 1:
+            from scipy.spatial import cKDTree   # only with merge_distance on: a slow import
             idx = np.flatnonzero(ok)
             pairs = cKDTree(p1[idx]).query_pairs(self.merge_distance, output_type='ndarray')
             ok[idx[pairs.ravel()]] = False
