@@ -202,6 +202,22 @@ def test_ncc_patch_can_change_between_frames():
     assert np.isin(ids, again).mean() > 0.9
 
 
+def test_affine_patch_can_change_or_turn_off_between_frames():
+    # Runtime parameter changes (tracker_node): templates are re-taken at the new size.
+    tex = _texture(9)
+    tracker = KLTTracker(max_features=100)
+    ids = tracker.step(_shifted(tex, 0, 0))['id']
+    for k, size in enumerate((11, 0, 15), start=1):
+        tracker.affine_patch = size
+        feats = tracker.step(_shifted(tex, 0.5 * k, 0))
+        assert np.isin(ids, feats['id']).mean() > 0.9, size
+    # Still on the texture point after the changes: pure translation by 1.5 px.
+    start = {int(i): (u, v) for i, u, v in zip(*[tracker.step(_shifted(tex, 1.5, 0))[c] for c in ('id', 'u', 'v')])}
+    feats = tracker.step(_shifted(tex, 2.0, 0))
+    moved = [u - start[int(i)][0] for i, u in zip(feats['id'], feats['u']) if int(i) in start]
+    assert abs(np.median(moved) - 0.5) < 0.05
+
+
 def _passing_spots(k, sep, sigma=1.8):
     """Two Gaussian spots added onto a dark image, passing each other sep px apart (transparent scenes)."""
     yy, xx = np.mgrid[0:100, 0:160].astype(np.float32)
