@@ -218,6 +218,19 @@ def test_affine_patch_can_change_or_turn_off_between_frames():
     assert abs(np.median(moved) - 0.5) < 0.05
 
 
+def test_affine_patch_turned_off_and_on_again_retakes_its_templates():
+    # While off the templates are not kept; tracks born meanwhile must not be left without one.
+    tex = _texture(9)
+    tracker = KLTTracker(max_features=100)
+    tracker.step(_shifted(tex, 0, 0))
+    tracker.affine_patch = 0
+    tracker.step(_shifted(tex, 0.5, 0))
+    tracker.max_features = tracker.min_features = 150
+    tracker.step(_shifted(tex, 1.0, 0))
+    tracker.affine_patch = 15
+    assert tracker.step(_shifted(tex, 1.5, 0)).size > 100
+
+
 def _passing_spots(k, sep, sigma=1.8):
     """Two Gaussian spots added onto a dark image, passing each other sep px apart (transparent scenes)."""
     yy, xx = np.mgrid[0:100, 0:160].astype(np.float32)

@@ -115,15 +115,12 @@ def _check_params(path):
     if not isinstance(data, dict) or not all(
             isinstance(v, dict) and 'ros__parameters' in v for v in data.values()):
         raise InputError(f'{p}: not a ROS parameter file (node_name: {{ros__parameters: ...}})')
+    return data
 
 
-def _sets_parameter(path, name):
-    """Whether the parameter file at path sets `name` for any node."""
-    if not path:
-        return False
-    import yaml
-    data = yaml.safe_load(Path(path).read_text()) or {}
-    return any(name in (v.get('ros__parameters') or {}) for v in data.values() if isinstance(v, dict))
+def _sets_parameter(params, name):
+    """Whether a parameter file's contents (from _check_params) set `name` for any node."""
+    return any(name in (v.get('ros__parameters') or {}) for v in params.values())
 
 
 def bag_camera_model(bag):
@@ -222,8 +219,9 @@ def _report_finished_frames(segmenter, player, executor):
 def run(args):
     """Replay; returns the result dict (raises InputError / BagError for bad input)."""
     from ms_ros.bagio.reader import BagError, open_bag
-    if args.params:
-        _check_params(args.params)
+    params = _check_params(args.params) if args.params else {}
+    # The camera the bag says it was made with, unless the user's parameters choose.
+    args.bag_camera = None if _sets_parameter(params, 'camera_model') else bag_camera_model(args.bag)
     reader = open_bag(args.bag)
     try:
         from ms_ros.nodes.bag_player import frame_topic
@@ -308,10 +306,8 @@ def _run_nodes(args, reader, frame, frame_type, n_frames, out, recorded=None):
                 Parameter('compressed', value=frame_type.endswith('CompressedImage')),
                 Parameter('image_qos', value='reliable'),
                 Parameter('image_queue_depth', value=10)])
-        camera = None
+        camera = getattr(args, 'bag_camera', None) if segmenting else None
         if segmenting:
-            # The camera the bag says it was made with, unless the user's parameters choose.
-            camera = None if _sets_parameter(args.params, 'camera_model') else bag_camera_model(args.bag)
             seg_params = sim + ([Parameter('camera_model', value=camera)] if camera else [])
             _report_finished_frames(make(SegmentationNode, parameter_overrides=seg_params), player,
                                     executor)

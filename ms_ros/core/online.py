@@ -26,7 +26,8 @@ from ms_ros.core.fit_process import FitProcess
 from ms_ros.core.pose_tracking import (CAMERA_MODELS, RotationChains, newest_pose, shape_model,
                                       window_motion, window_sigma)
 from ms_ros.core.registry import make_segmenter
-from ms_ros.core.window import SlidingWindow
+from ms_ros.core.replay_scoring import relative_rotation_error_deg
+from ms_ros.core.window import SlidingWindow, run_lengths
 
 # Below this many members an object's subspace (mean + 3 directions) is not determined.
 _MIN_MEMBERS = 5
@@ -199,14 +200,25 @@ def _prime_method(method):
 _LONG_AGREEMENT_DEG = 10.0
 
 
-def _turn_disagreement_deg(Ra, Rb):
-    """Angle between the turns Ra[-1] Ra[0]^T and Rb[-1] Rb[0]^T, the nearer of the depth mirrors."""
-    a = Ra[-1] @ Ra[0].T
-    b = Rb[-1] @ Rb[0].T
-    mirror = np.diag([1.0, 1.0, -1.0])
-    angles = [np.degrees(np.arccos(np.clip((np.trace(x.T @ b) - 1.0) / 2.0, -1.0, 1.0)))
-              for x in (a, mirror @ a @ mirror)]
-    return float(min(angles))
+def _subspace_residuals(W, lengths, columns, fits):
+    """(len(fits), n) squared distances of W's `columns` from each affine subspace in `fits`.
+
+    W: 2L x N (u rows, then v rows); column i is compared on the rows of its last lengths[i]
+    frames only (a young track), by least squares on the basis restricted to those rows.
+    fits: (mean (2L,), basis (2L, d), ...) per object.
+    """
+    L = W.shape[0] // 2
+    e2 = np.empty((len(fits), columns.size))
+    for length in np.unique(lengths):
+        group = np.flatnonzero(lengths == length)
+        rows = np.concatenate([np.arange(L - length, L), np.arange(2 * L - length, 2 * L)])
+        w = W[rows][:, columns[group]]
+        for j, (mean, U, *_) in enumerate(fits):
+            r = w - mean[rows, None]
+            Uo = U[rows]
+            coef, *_ = np.linalg.lstsq(Uo, r, rcond=None)
+            e2[j, group] = np.sum((r - Uo @ coef) ** 2, axis=0)
+    return e2
 
 
 class OnlineSegmenter:
@@ -365,7 +377,7 @@ class OnlineSegmenter:
             self._since_run += 1
         cols = np.searchsorted(win_ids, check.ids)
         labels, bases, W = self._label(X, run, cols, check.ids)
-        labels = self._label_by_neighbours(labels, run[cols], check, W, cols, bases)
+        labels = self._label_young(labels, run[cols], check, W, cols, bases)
         object_ids = np.unique(labels[labels >= 0])
         rotations, translations = self._poses(X, run, cols, labels, object_ids, bases, check)
         stats = {
@@ -664,36 +676,25 @@ class OnlineSegmenter:
             return labels, bases, W
         objs = np.array(sorted(bases))
         lengths = np.minimum(cur_run[todo], L)
-        best = np.full(todo.size, np.inf)
-        best_obj = np.full(todo.size, -1, np.int64)
-        for length in np.unique(lengths):
-            group = np.flatnonzero(lengths == length)
-            # Rows of the last `length` frames inside the 2L rows (u block, then v block).
-            rows = np.concatenate([np.arange(L - length, L), np.arange(2 * L - length, 2 * L)])
-            w = W[rows][:, cols[todo[group]]]
-            for obj in objs:
-                mean, U, noise, _ = bases[obj]
-                r = w - mean[rows, None]
-                Uo = U[rows]
-                coef, *_ = np.linalg.lstsq(Uo, r, rcond=None)
-                rms = np.sqrt(np.mean((r - Uo @ coef) ** 2, axis=0)) / noise
-                better = rms < best[group]
-                best[group[better]] = rms[better]
-                best_obj[group[better]] = obj
-        accept = best <= self.assign_threshold
+        e2 = _subspace_residuals(W, lengths, cols[todo], [bases[o] for o in objs])
+        noise = np.array([bases[o][2] for o in objs])
+        rms = np.sqrt(e2 / (2 * lengths)[None, :]) / noise[:, None]
+        best = rms.argmin(axis=0)
+        accept = rms[best, np.arange(todo.size)] <= self.assign_threshold
         labels = labels.copy()
-        labels[todo[accept]] = best_obj[accept]
+        labels[todo[accept]] = objs[best[accept]]
         return labels, bases, W
 
-    def _label_by_neighbours(self, labels, cur_run, check, W=None, cols=None, bases=None):
+    def _label_young(self, labels, cur_run, check, W, cols, bases):
         """Labels of features too young for the subspace test: the object most probable given
         where they are and, from their second frame on, how they last moved.
 
         Prior: the object shares of their k nearest labelled image neighbours (add-half
-        smoothing). Likelihood, for a track seen in the last two frames: its distance in those
-        4 rows of W from each object's affine subspace (the affine epipolar constraint of two
-        views, one equation), Gaussian in that object's noise. A feature takes the most probable
-        object when its posterior reaches young_confidence, else stays -1.
+        smoothing). Likelihood, for a track seen in two frames or more: its distance in the rows
+        of those frames of W from each object's affine subspace (for two frames, the affine
+        epipolar constraint of two views, one equation), Gaussian in that object's noise. A
+        feature takes the most probable object when its posterior reaches young_confidence,
+        else stays -1.
         """
         k = self.spatial_neighbours
         young = np.flatnonzero((labels < 0) & (cur_run < self.min_assign_frames))
@@ -707,22 +708,13 @@ class OnlineSegmenter:
         counts = (votes[:, :, None] == objs[None, None, :]).sum(axis=1)
         log_post = np.log((counts + 0.5) / (k + 0.5 * objs.size))
         moving = np.flatnonzero(cur_run[young] >= 2)
-        if W is not None and bases and moving.size and all(int(o) in bases for o in objs):
-            L = W.shape[0] // 2
-            lengths = np.minimum(cur_run[young[moving]], L)
-            for length in np.unique(lengths):
-                group = moving[lengths == length]
-                # The u and v rows of the frames the track was seen in (its last `length`).
-                rows = np.concatenate([np.arange(L - length, L), np.arange(2 * L - length, 2 * L)])
-                w = W[rows][:, cols[young[group]]]
-                for j, obj in enumerate(objs):
-                    mean, U, noise, _ = bases[int(obj)]
-                    r = w - mean[rows, None]
-                    Uo = U[rows]
-                    coef, *_ = np.linalg.lstsq(Uo, r, rcond=None)
-                    dof = max(rows.size - Uo.shape[1], 1)
-                    e2 = np.sum((r - Uo @ coef) ** 2, axis=0)
-                    log_post[group, j] += -0.5 * e2 / noise ** 2 - dof * np.log(noise)
+        if bases and moving.size and all(int(o) in bases for o in objs):
+            lengths = np.minimum(cur_run[young[moving]], W.shape[0] // 2)
+            fits = [bases[int(o)] for o in objs]
+            e2 = _subspace_residuals(W, lengths, cols[young[moving]], fits)
+            for j, (_, U, noise, _) in enumerate(fits):
+                dof = np.maximum(2 * lengths - U.shape[1], 1)
+                log_post[moving, j] += -0.5 * e2[j] / noise ** 2 - dof * np.log(noise)
         log_post -= log_post.max(axis=1, keepdims=True)
         post = np.exp(log_post)
         post /= post.sum(axis=1, keepdims=True)
@@ -760,17 +752,13 @@ class OnlineSegmenter:
         hist = self._pose_window
         if hist is None or hist.fill <= span:
             return None
-        cols = np.searchsorted(hist.ids, obj_ids)
         X = hist.trajectories(obj_ids)
-        # Frames each of the object's features has been seen without a gap up to the newest.
-        seen = np.isfinite(X[::-1, :, 0])
-        run = np.where(seen.all(axis=0), seen.shape[0], np.argmin(seen, axis=0))
+        run = run_lengths(X)
         long_span = int(np.sort(run)[::-1][need - 1])
         if long_span <= span:
             return None
         keep = run >= long_span
-        members = cols[keep]
-        sigma = window_sigma(hist.sigma[members])
+        sigma = window_sigma(hist.sigma[np.searchsorted(hist.ids, obj_ids[keep])])
         try:
             R_w, t, motion = window_motion(X[-long_span:, keep], self.camera_model, sigma,
                                            return_motion=True)
@@ -778,9 +766,10 @@ class OnlineSegmenter:
             return None
         if R_w is None or motion.degenerate != degenerate or not np.all(np.isfinite(t)):
             return None
-        if R_short is not None and _turn_disagreement_deg(R_w[-span:], R_short) > _LONG_AGREEMENT_DEG:
+        if R_short is not None and relative_rotation_error_deg(
+                R_w[-span], R_w[-1], R_short[0], R_short[-1]) > _LONG_AGREEMENT_DEG:
             return None
-        return R_w, t, motion, hist.stamps[-long_span:], hist.ids[members], sigma
+        return R_w, t, motion, hist.stamps[-long_span:], obj_ids[keep], sigma
 
     def _poses(self, X, run, cols, labels, object_ids, bases, check):
         """Rotation and translation at the newest frame of every object in labels, ascending id.

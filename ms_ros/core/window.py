@@ -252,7 +252,12 @@ class SlidingWindow:
 
     def run_lengths(self):
         """(N,) frames each feature has been seen without a gap up to the newest frame (0 = not in it)."""
-        obs = np.isfinite(self.X[::-1, :, 0])          # newest first
-        # argmin finds the first gap; a track seen in every frame has none.
-        first_gap = np.argmin(obs, axis=0)
-        return np.where(obs.all(axis=0), obs.shape[0], first_gap)
+        return run_lengths(self.X)
+
+
+def run_lengths(X):
+    """(N,) frames each trajectory of X (F, N, 2), oldest first, is seen without a gap up to the newest."""
+    obs = np.isfinite(X[::-1, :, 0])          # newest first
+    # argmin finds the first gap; a track seen in every frame has none.
+    first_gap = np.argmin(obs, axis=0)
+    return np.where(obs.all(axis=0), obs.shape[0], first_gap)

@@ -32,14 +32,19 @@ def sample(image, pts, A, grid):
     return cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
-def _sample_with_gradients(image, pts, A, size):
+def templates(image, pts, grid):
+    """(N, G) unwarped patches of `image` at pts: the first appearances align() registers to."""
+    return sample(image, pts, np.tile(np.eye(2, dtype=np.float32), (len(pts), 1, 1)), grid)
+
+
+def _sample_with_gradients(image, pts, A, size, wide_grid):
     """(N, G) warped patch values and their image gradients (Ix, Iy) at the same points.
 
     One remap of a template one texel wider all round; central differences along the template
     axes give the gradient in template coordinates, A^T grad I, mapped back through A^-T.
     """
     n = pts.shape[0]
-    ext = sample(image, pts, A, template_grid(size + 2)).reshape(n, size + 2, size + 2)
+    ext = sample(image, pts, A, wide_grid).reshape(n, size + 2, size + 2)
     I = ext[:, 1:-1, 1:-1].reshape(n, -1)
     du = 0.5 * (ext[:, 1:-1, 2:] - ext[:, 1:-1, :-2]).reshape(n, -1)
     dv = 0.5 * (ext[:, 2:, 1:-1] - ext[:, :-2, 1:-1]).reshape(n, -1)
@@ -69,8 +74,9 @@ def align(image, templates, pts, A, grid, iterations=5, max_shift=2.0, damping=1
     gain = np.ones(n)
     bias = np.zeros(n)
     size = int(round(np.sqrt(G)))
+    wide_grid = template_grid(size + 2)
     for _ in range(int(iterations)):
-        I, dx, dy = _sample_with_gradients(image, p, A, size)
+        I, dx, dy = _sample_with_gradients(image, p, A, size, wide_grid)
         # d I(A g + p) / d(a11, a12, a21, a22, px, py), then gain and bias: (N, 8, G).
         J = np.stack([dx * gx, dx * gy, dy * gx, dy * gy, dx, dy, -T, -np.ones_like(T)], axis=1)
         r = I - gain[:, None].astype(np.float32) * T - bias[:, None].astype(np.float32)

@@ -113,16 +113,16 @@ class KLTTracker:
         a /= np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-3)
         return a
 
-    def _lk(self, pyr, p0, win_size):
-        """Forward-backward LK of p0 (N, 2) into pyr: (p1, valid, round-trip error, residual)."""
+    def _lk(self, gray, p0, win_size):
+        """Forward-backward LK of p0 (N, 2) into gray: (p1, valid, round-trip error, residual)."""
         win = (win_size, win_size)
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, self.max_iterations, self.epsilon)
         q0 = np.ascontiguousarray(p0, np.float32).reshape(-1, 1, 2)
         p1, st1, err1 = cv2.calcOpticalFlowPyrLK(
-            self._prev, pyr, q0, None, winSize=win, maxLevel=self.max_level, criteria=crit)
+            self._prev, gray, q0, None, winSize=win, maxLevel=self.max_level, criteria=crit)
         # Start the backward pass at the origin: most tracks barely move, so it converges fast.
         p0r, st2, _ = cv2.calcOpticalFlowPyrLK(
-            pyr, self._prev, p1, q0.copy(), winSize=win, maxLevel=self.max_level, criteria=crit,
+            gray, self._prev, p1, q0.copy(), winSize=win, maxLevel=self.max_level, criteria=crit,
             flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
         p1 = p1.reshape(-1, 2)
         fb = np.linalg.norm(p0r.reshape(-1, 2) - q0.reshape(-1, 2), axis=1)
@@ -132,21 +132,21 @@ class KLTTracker:
               & (p1[:, 0] >= b) & (p1[:, 1] >= b) & (p1[:, 0] <= w - 1 - b) & (p1[:, 1] <= h - 1 - b))
         return p1, ok, fb, err1.ravel()
 
-    def _similar(self, pyr, p1, ref):
+    def _similar(self, gray, p1, ref):
         """NCC test of the patches at p1 against their references: (passes, current patches)."""
-        cur = self._patches(pyr, p1)
+        cur = self._patches(gray, p1)
         return np.einsum('ij,ij->i', cur, ref) >= self.ncc_threshold, cur
 
-    def _track(self, pyr):
+    def _track(self, gray):
         """Forward-backward LK from the previous frame to this one, then the purity checks."""
-        p1, ok, fb, err1 = self._lk(pyr, self._pts, self.win_size)
+        p1, ok, fb, err1 = self._lk(gray, self._pts, self.win_size)
         age = self._age + 1
         ref = self._ref
         checked = np.zeros(ok.shape, bool)
         cur = np.empty_like(ref)
         if self.ncc_threshold > 0 and np.any(ok):
             idx = np.flatnonzero(ok)
-            checked[idx], cur[idx] = self._similar(pyr, p1[idx], ref[idx])
+            checked[idx], cur[idx] = self._similar(gray, p1[idx], ref[idx])
         else:
             checked = ok.copy()
         # Second chance in a small window for the tracks LK kept but the appearance check
@@ -155,10 +155,10 @@ class KLTTracker:
         # there. (A track LK itself lost is not retried: its round trip already disagreed.)
         retry = np.flatnonzero(ok & ~checked)
         if self.retry_win_size > 0 and self.ncc_threshold > 0 and retry.size:
-            q1, qok, qfb, qerr = self._lk(pyr, self._pts[retry], self.retry_win_size)
+            q1, qok, qfb, qerr = self._lk(gray, self._pts[retry], self.retry_win_size)
             if np.any(qok):
                 qi = np.flatnonzero(qok)
-                qok[qi], qcur = self._similar(pyr, q1[qi], ref[retry[qi]])
+                qok[qi], qcur = self._similar(gray, q1[qi], ref[retry[qi]])
                 cur[retry[qi]] = qcur
             good = retry[qok]
             p1[good], fb[good], err1[good] = q1[qok], qfb[qok], qerr[qok]
@@ -188,20 +188,20 @@ class KLTTracker:
         return (p1[ok], self._ids[ok], np.maximum(sigma, self.sigma_floor).astype(np.float32),
                 ref[ok], age[ok], np.flatnonzero(ok))
 
-    def _correct_drift(self, gray, pts, ids, tmpl, warp, grid):
+    def _correct_drift(self, img, pts, ids, tmpl, warp, grid):
         """Tracks registered to their first appearance under an affine warp (affine_refine).
 
-        One track in `affine_every` is aligned per frame (by id, in turn): drift grows by a few
-        hundredths of a pixel per frame, so every other frame keeps it as small at half the
-        cost. A track whose alignment fails (affine_ncc, affine_max_shift) keeps the LK position
-        and tries again from the same template; one whose warp has stretched far from a
-        similarity of its start takes its current appearance as the new template.
+        img: the frame as float32. One track in `affine_every` is aligned per frame (by id, in
+        turn): drift grows by a few hundredths of a pixel per frame, so every other frame keeps
+        it as small at half the cost. A track whose alignment fails (affine_ncc,
+        affine_max_shift) keeps the LK position and tries again from the same template; one
+        whose warp has stretched far from a similarity of its start takes its current
+        appearance as the new template.
         """
         self._frame_count += 1
         turn = np.flatnonzero((ids.astype(np.int64) + self._frame_count) % max(self.affine_every, 1) == 0)
         if turn.size == 0:
             return pts, tmpl, warp
-        img = gray.astype(np.float32)
         p, A, ncc = affine_refine.align(img, tmpl[turn], pts[turn], warp[turn], grid,
                                         iterations=self.affine_iterations, max_shift=self.affine_max_shift)
         sv = np.linalg.svd(A, compute_uv=False)
@@ -211,12 +211,10 @@ class KLTTracker:
         out[turn[good]] = p[good].astype(np.float32)
         warp[turn[good]] = A[good]
         renew = turn[~similar]
-        warp[renew] = np.eye(2)
         if renew.size:
+            warp[renew] = np.eye(2)
             tmpl = tmpl.copy()
-            tmpl[renew] = affine_refine.sample(img, out[renew], np.tile(np.eye(2, dtype=np.float32),
-                                                                        (renew.size, 1, 1)), grid)
-        self.n_realigned_ = int(np.count_nonzero(good))
+            tmpl[renew] = affine_refine.templates(img, out[renew], grid)
         return out, tmpl, warp
 
     def _detect(self, gray, pts):
@@ -254,20 +252,24 @@ class KLTTracker:
         if self._ref is None or self._ref.shape[1] != self.ncc_patch ** 2:
             # First frame, or ncc_patch changed at runtime: verify against this frame from now on.
             self._ref = self._patches(gray if self._prev is None else self._prev, self._pts)
-        pyr = gray
         self.n_lost_ = self.n_dissimilar_ = self.n_merged_ = 0
         affine = self.affine_patch > 0
-        grid = affine_refine.template_grid(self.affine_patch) if affine else None
-        if affine and (self._tmpl is None or self._tmpl.shape[1] != grid.shape[0]):
-            # First frame, or affine_patch changed: templates from the frame the points are in.
-            src = gray if self._prev is None else self._prev
-            self._tmpl = affine_refine.sample(src.astype(np.float32), self._pts,
-                                              np.tile(np.eye(2, dtype=np.float32), (self._pts.shape[0], 1, 1)), grid)
-            self._warp = np.tile(np.eye(2), (self._pts.shape[0], 1, 1))
+        grid = img = None
+        if affine:
+            grid = affine_refine.template_grid(self.affine_patch)
+            img = gray.astype(np.float32)
+            if self._tmpl is None or self._tmpl.shape[1] != grid.shape[0]:
+                # First frame, affine_patch changed, or turned back on: templates from the frame
+                # the points are in.
+                src = img if self._prev is None else self._prev.astype(np.float32)
+                self._tmpl = affine_refine.templates(src, self._pts, grid)
+                self._warp = np.tile(np.eye(2), (self._pts.shape[0], 1, 1))
+        else:
+            self._tmpl = None        # not kept up to date while off
         if self._prev is not None and self._pts.shape[0]:
-            pts, ids, sigma, ref, age, kept = self._track(pyr)
+            pts, ids, sigma, ref, age, kept = self._track(gray)
             if affine:
-                pts, tmpl, warp = self._correct_drift(gray, pts, ids, self._tmpl[kept], self._warp[kept], grid)
+                pts, tmpl, warp = self._correct_drift(img, pts, ids, self._tmpl[kept], self._warp[kept], grid)
         else:
             pts, ids, sigma, ref, age = self._pts, self._ids, self._sigma, self._ref, self._age
             if affine:
@@ -284,13 +286,11 @@ class KLTTracker:
             ref = np.concatenate([ref, self._patches(gray, new)])
             age = np.concatenate([age, np.zeros(n, np.int64)])
             if affine:
-                eye = np.tile(np.eye(2), (n, 1, 1))
-                tmpl = np.concatenate([tmpl, affine_refine.sample(gray.astype(np.float32), new,
-                                                                  eye.astype(np.float32), grid)])
-                warp = np.concatenate([warp, eye])
+                tmpl = np.concatenate([tmpl, affine_refine.templates(img, new, grid)])
+                warp = np.concatenate([warp, np.tile(np.eye(2), (n, 1, 1))])
             self._next_id += n
             self.n_detected_ = n
-        self._prev, self._pts, self._ids, self._sigma = pyr, pts, ids, sigma
+        self._prev, self._pts, self._ids, self._sigma = gray, pts, ids, sigma
         self._ref, self._age = ref, age
         if affine:
             self._tmpl, self._warp = tmpl, warp
