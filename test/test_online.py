@@ -421,3 +421,40 @@ def test_a_plane_is_posed_over_the_longer_pose_history():
     assert np.mean([errors[s, 0][0] for s in (1, 2, 3)]) > 3 * np.mean([errors[s, 60][0] for s in (1, 2, 3)])
     # The box (rank 3) is not made worse.
     assert all(errors[s, 60][1] < 0.3 for s in (1, 2, 3)), errors
+
+
+def _shrinking(scene, obj, start, frames, last):
+    """The scene with object `obj` losing its features one by one from frame `start` over
+    `frames` frames down to `last` of them (an object leaving the image), which stay to the end."""
+    keep_ids = None
+    out = Scene([], [], [], [], scene.stamps, scene.rotations)
+    for f in range(len(scene.ids)):
+        ids, truth = scene.ids[f], scene.truth[f]
+        mask = np.ones(ids.size, bool)
+        if f >= start:
+            mine = np.sort(ids[truth == obj])
+            if keep_ids is None:
+                keep_ids = mine
+            n = max(last, int(round(keep_ids.size * (1 - (f - start) / frames))))
+            mask = (truth != obj) | np.isin(ids, keep_ids[:n])
+        for field in ('ids', 'u', 'v', 'truth'):
+            getattr(out, field).append(getattr(scene, field)[f][mask])
+    return out
+
+
+def test_the_last_features_of_a_leaving_object_keep_its_id():
+    # Object 2 leaves the view feature by feature; its last 3 features stay 30 frames. Too few
+    # to be told apart by their subspace, they used to be lumped with a neighbour, then drag a
+    # few of its features into a new object.
+    scene = _shrinking(make_scene(n_frames=140, seed=2, points=(100, 90, 60), enter=(0, 0, 0), leave=(None, None, None),
+                                  churn=0.0), obj=2, start=60, frames=40, last=3)
+    seg = OnlineSegmenter(method='sim', run_every=1, min_frames=10, background='off', compute_poses=False)
+    results, _ = run(seg, scene)
+    before = results[50 - seg.min_frames + 1][0]
+    leaving_id = int(np.bincount(before.labels[scene.truth[50] == 2]).argmax())
+    ids_before = set(before.object_ids.tolist())
+    for out, truth in results[100 - seg.min_frames + 1:]:
+        assert np.all(out.labels[truth == 2] == leaving_id), out.labels[truth == 2]
+        assert set(out.object_ids.tolist()) <= ids_before, out.object_ids
+    errors, switches = summary(results)
+    assert switches == 0 and errors.mean() < 0.01, (switches, errors.mean())

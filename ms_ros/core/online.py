@@ -318,6 +318,7 @@ class OnlineSegmenter:
         self._order_vote = (None, 0, 0)            # (proposed count, successive fits, first frame)
         self._confirmed = 0                        # object count last reached on strong evidence
         self._order_since = 0                      # frame of the first model
+        self._object_peak = {}                     # object id -> most features a fit gave it
         if hasattr(self, 'pose_chains'):
             self.pose_chains.reset()
             self._pose_models.clear()
@@ -408,12 +409,13 @@ class OnlineSegmenter:
         covered = run.size - np.searchsorted(np.sort(run), spans, side='left')
         good = np.flatnonzero(covered >= self.coverage * n_cur)
         T = int(spans[good[0]]) if good.size else self.min_track_frames
-        sel = run >= T
+        held = self._held(win_ids, run)
+        sel = (run >= T) & ~held
         if np.count_nonzero(sel) < 2 * _MIN_MEMBERS:
             return False
         self._since_run = 0
         job = (X[-T:, sel].copy(), _nan_sigma(self.window.sigma[sel]), self._warm_start(win_ids[sel]))
-        meta = (win_ids[sel], T, self._generation)
+        meta = (win_ids[sel], T, self._generation, win_ids[held], self._member_labels(win_ids[held]))
         if self.background != 'off' and (self._member_ids.size or early):
             # (Else the first fit runs in line: until it there is no model to label frames with.)
             self._pending = (self._executor().submit(*self._job(*job)), meta)
@@ -468,7 +470,7 @@ class OnlineSegmenter:
 
     def _adopt(self, outcome, meta):
         """Make a finished fit the current model (stable ids through the associator); True if adopted."""
-        ids_sel, T, generation = meta
+        ids_sel, T, generation, held_ids, held_obj = meta
         if generation != self._generation:
             return False                      # fitted on a window that has been reset since
         if isinstance(outcome, Exception):
@@ -479,10 +481,38 @@ class OnlineSegmenter:
         labels, self._rank, self._segment_seconds = outcome[:3]
         if len(outcome) > 3 and outcome[3] and self.n_objects is None:
             labels = self._consistent_order(labels, outcome[3], ids_sel, T)
-        self._member_ids = ids_sel
-        self._member_obj = self.associator.update(ids_sel, labels)
+        fitted_obj = self.associator.update(ids_sel, labels)
+        order = np.argsort(np.concatenate([ids_sel, held_ids]), kind='stable')
+        self._member_ids = np.concatenate([ids_sel, held_ids])[order]
+        self._member_obj = np.concatenate([fitted_obj, held_obj])[order]
+        if fitted_obj.size:
+            sizes = np.bincount(fitted_obj[fitted_obj >= 0]) if (fitted_obj >= 0).any() else []
+            for obj, n in enumerate(sizes):
+                if n:
+                    self._object_peak[obj] = max(self._object_peak.get(obj, 0), int(n))
         self._fit_frames = T
         return True
+
+    def _held(self, win_ids, run):
+        """Window columns whose label is held rather than refitted: the last tracked features of an
+        object that was a full object once and now has fewer than _MIN_MEMBERS in view (leaving
+        the image, or hidden). So few tracks cannot be told apart by their subspace, and fitted
+        with the rest they are lumped with a neighbour or dragged a few of its features into a
+        spurious group; their tracks are unbroken since they were labelled, so they keep it.
+        """
+        held = np.zeros(win_ids.size, bool)
+        if not self._object_peak or not self._member_ids.size:
+            return held
+        in_view = run > 0
+        prev = self._member_labels(win_ids[in_view])
+        if not (prev >= 0).any():
+            return held
+        counts = np.bincount(prev[prev >= 0])
+        vanishing = [o for o, n in enumerate(counts)
+                     if 0 < n < _MIN_MEMBERS and self._object_peak.get(o, 0) >= 2 * _MIN_MEMBERS]
+        if vanishing:
+            held[np.flatnonzero(in_view)[np.isin(prev, vanishing)]] = True
+        return held
 
     def _window_order(self, orders, N, T):
         """(object count this window supports, whether the evidence is strong).
