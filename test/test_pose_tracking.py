@@ -1,4 +1,6 @@
 """Rotation chaining across windows (gauge and depth mirror) and the per-window motion it chains."""
+import dataclasses
+
 import numpy as np
 import pytest
 import threadpoolctl
@@ -183,3 +185,35 @@ def test_shape_model_only_for_general_bodies_and_record_keeps_history_bounded():
     assert stamps.tolist() == [32, 33, 34] and np.allclose(rots, np.eye(3))
     chains.update(2, np.arange(31, 36), None)
     assert chains.last_window is None
+
+
+def test_one_face_of_a_cached_shape_is_posed_from_the_last_rotation():
+    """Once only one face of a box is in view, its points are flat: the frame's rows are fixed on
+    that plane only. From the last published rotation, with orthonormal rows at the last scale,
+    the cached 3-D shape still poses them (newest_pose(..., prior=R))."""
+    rng = np.random.default_rng(7)
+    R = true_rotations(60, seed=7)
+    P = rng.uniform(-0.5, 0.5, (90, 3))
+    P[:30, 2] = 0.5                                    # the face that stays in view
+    t = np.cumsum(rng.normal(scale=0.003, size=(60, 3)), axis=0)
+    X = project(R, P, t, noise=0.3, seed=7)
+    ids = np.arange(90)
+    chains = RotationChains()
+    Rw, _, motion = window_motion(X[:30], 'weak-perspective', np.full(90, 0.3), return_motion=True)
+    R_pub = chains.update(1, np.arange(30), Rw)
+    model = shape_model(ids, motion, R_pub, chains.last_window, np.full(90, 0.3))
+    assert newest_pose(model, ids, X[29, :, 0], X[29, :, 1]) is not None and model.scale > 0
+    prior, free = R_pub, []
+    for f in range(30, 60):
+        R_f, _, rms, n = newest_pose(model, ids[:30], X[f, :30, 0], X[f, :30, 1], prior=prior)
+        rel_true = R[f] @ R[29].T
+        err = min(rotation_angle_deg((R_f @ R_pub.T).T @ rel_true),
+                  rotation_angle_deg((D @ R_f @ R_pub.T @ D).T @ rel_true))
+        assert n == 30 and rms < 0.5 and err < 1.0, (f, rms, err)
+        prior = R_f
+        # Without the prior the face's rows off its plane come from noise alone.
+        loose = newest_pose(dataclasses.replace(model), ids[:30], X[f, :30, 0], X[f, :30, 1])
+        if loose is not None:
+            rel = loose[0] @ R_pub.T
+            free.append(min(rotation_angle_deg(rel.T @ rel_true), rotation_angle_deg((D @ rel @ D).T @ rel_true)))
+    assert not free or np.median(free) > 3.0, np.median(free)

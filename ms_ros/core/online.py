@@ -14,6 +14,7 @@ different frames compare. With background=
 so the per-frame cost is the labelling alone.
 """
 import time
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -198,6 +199,11 @@ def _prime_method(method):
 # Largest angle, degrees, between a longer span's and the window's own turn over the window for
 # the longer span to replace it (a wrong tilt branch of a plane is off by tens of degrees).
 _LONG_AGREEMENT_DEG = 10.0
+# A window fit over fewer than these shares of the frames, or of the tracks, of the fit a cached
+# shape came from does not replace it while the shape still poses the object's features.
+_WEAKER_SPAN = 0.5
+_WEAKER_TRACKS = 0.8
+_HIDING = 0.2
 
 
 def _subspace_residuals(W, lengths, columns, fits):
@@ -300,6 +306,7 @@ class OnlineSegmenter:
         self.pose_history = int(pose_history)
         self._pose_window = SlidingWindow(self.pose_history) if self.pose_history > self.F else None
         self._long_general = set()     # objects whose last pose fit was rank 3 over the history
+        self._view_counts = {}         # object id -> its features in view, the last F frames
         self.associator = ObjectAssociator(min_overlap=min_overlap, memory=id_memory)
         self.segmenter_errors = 0
         self.last_error = None
@@ -323,6 +330,7 @@ class OnlineSegmenter:
             self.pose_chains.reset()
             self._pose_models.clear()
             self._long_general.clear()
+            self._view_counts.clear()
 
     @property
     def model_order(self):
@@ -754,18 +762,38 @@ class OnlineSegmenter:
         labels[young[accept]] = objs[best[accept]]
         return labels
 
-    def _pose_from_model(self, model, check, in_obj):
-        """newest_pose of the object's features in this frame from its cached shape, None if it no longer fits."""
+    def _pose_from_model(self, model, check, in_obj, obj, kept=False):
+        """newest_pose of the object's features in this frame from its cached shape, None if it no longer fits.
+
+        A model kept through flat window fits (kept) poses from as few as _POSE_MEMBERS of its
+        points, a flat set of them too (next to the last published rotation).
+        """
         n_obj = int(in_obj.sum())
+        kept = kept or model.kept
+        _, published = self.pose_chains.published(obj)
         try:
             inc = newest_pose(model, check.ids[in_obj], check.u[in_obj], check.v[in_obj], self.camera_model,
-                              min_points=max(_POSE_MEMBERS, int(np.ceil(0.5 * model.ids.size))))
+                              min_points=_POSE_MEMBERS if kept else max(
+                                  _POSE_MEMBERS, int(np.ceil(0.5 * model.ids.size))),
+                              prior=published[-1] if kept and published.size else None)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
             return None
-        if (inc is not None and inc[3] >= 0.5 * n_obj and np.all(np.isfinite(inc[0]))
+        if (inc is not None and inc[3] >= (_POSE_MEMBERS if kept else 0.5 * n_obj) and np.all(np.isfinite(inc[0]))
                 and inc[2] <= self.pose_residual_factor * model.residual + model.sigma):
             return inc
         return None
+
+    def _weaker_than(self, obj, model, R_w, motion, win_stamps, member_ids):
+        """Whether the object's cached shape should pose it rather than this window fit: the
+        object has lost a share _HIDING of the features in view it had at most over the last F
+        frames (it is being hidden or leaving the view), and the fit is missing, not general,
+        or over much fewer frames or tracks than the fit the shape came from."""
+        counts = self._view_counts.get(obj)
+        if not counts or counts[-1] > (1.0 - _HIDING) * max(counts):
+            return False
+        return (R_w is None or motion is None or motion.degenerate != 'general'
+                or win_stamps.size < _WEAKER_SPAN * model.span
+                or member_ids.size < _WEAKER_TRACKS * model.ids.size)
 
     def _long_window(self, obj_ids, need, span, degenerate, R_short):
         """window_motion of an object over the longest span of the pose history that `need` of its
@@ -821,15 +849,18 @@ class OnlineSegmenter:
         due_obj = max(known, key=lambda o: self._pose_models[o].age, default=None)
         if due_obj is not None and self._pose_models[due_obj].age < self.pose_refit_every:
             due_obj = None
+        for obj in [o for o in self._view_counts if o not in object_ids]:
+            del self._view_counts[obj]
         for k, obj in enumerate(object_ids):
             in_obj = labels == obj
+            self._view_counts.setdefault(int(obj), deque(maxlen=self.F)).append(int(in_obj.sum()))
             # Fallback for an object too thin to factorise: its image centroid, at the mean depth.
             translations[k] = [check.u[in_obj].mean(), check.v[in_obj].mean(), 1.0]
             if not self.compute_poses:
                 continue
             model = self._pose_models.get(int(obj))
             if model is not None and int(obj) != due_obj:
-                inc = self._pose_from_model(model, check, in_obj)
+                inc = self._pose_from_model(model, check, in_obj, int(obj))
                 if inc is not None:
                     translations[k] = inc[1]
                     rotations[k] = self.pose_chains.record(int(obj), int(stamps[-1]), inc[0])
@@ -837,13 +868,12 @@ class OnlineSegmenter:
             self._pose_models.pop(int(obj), None)
             runs = np.sort(cur_run[in_obj])[::-1]
             need = max(_POSE_MEMBERS, int(np.ceil(0.5 * runs.size)))
-            R_w = None
+            R_w = motion = None
             if runs.size >= need and runs[need - 1] >= min_span:
                 span = int(runs[need - 1])
                 members = cols[in_obj & (cur_run >= span)]
                 member_ids = self.window.ids[members]
                 sigma = window_sigma(self.window.sigma[members])
-                motion = None
                 # A body whose last fit over the pose history was rank 3 is fitted there
                 # directly (one factorization, not two); the window's fit is the fallback.
                 longer = (self._long_window(check.ids[in_obj], need, span, 'general', None)
@@ -873,6 +903,18 @@ class OnlineSegmenter:
                     translations[k] = [check.u[in_obj].mean(), check.v[in_obj].mean(), 1.0]
             else:
                 win_stamps = stamps[-1:]
+            if model is not None and self._weaker_than(int(obj), model, R_w, motion, win_stamps, member_ids):
+                # Most of the object is hidden (behind another, or leaving the view), and the
+                # tracks left are flat (one face of a box), far fewer or much shorter than the
+                # ones the cached shape came from: that 3-D shape poses them better than the
+                # window fit, a flat one of which an affine camera leaves the tilt open (section 8).
+                inc = self._pose_from_model(model, check, in_obj, int(obj), kept=True)
+                if inc is not None:
+                    model.kept, model.age = True, 0
+                    self._pose_models[int(obj)] = model
+                    translations[k] = inc[1]
+                    rotations[k] = self.pose_chains.record(int(obj), int(stamps[-1]), inc[0])
+                    continue
             # A window longer than the chain's history holds its oldest published frame well
             # inside: relative to it, the window's own rotations are the best estimate there is.
             anchor = 'oldest' if win_stamps.size > self.pose_chains.history else None
@@ -881,7 +923,10 @@ class OnlineSegmenter:
                 model = shape_model(member_ids, motion, rotations[k],
                                     self.pose_chains.last_window, sigma)
                 if model is not None:
+                    model.span = int(win_stamps.size)
                     self._pose_models[int(obj)] = model
+                    # Its scale now, for posing a flat set of its points later.
+                    self._pose_from_model(model, check, in_obj, int(obj))
         if self.compute_poses:
             self.pose_chains.prune(int(stamps[0]))
             for obj in [o for o in self._pose_models if o not in self.pose_chains]:

@@ -193,6 +193,9 @@ class ShapeModel:
     residual: float          # rms image error of the window fit, pixels
     sigma: float = SIGMA_FLOOR  # median tracker std of its features at the fit, pixels
     age: int = 0             # frames since the window fit
+    scale: float = None      # image scale s of the last frame posed from it (weak perspective)
+    kept: bool = False       # kept through window fits that came out flat (see newest_pose)
+    span: int = 0            # frames of the window fit it came from
 
 
 def shape_model(ids, motion, R_pub, last_window, sigma=SIGMA_FLOOR):
@@ -216,7 +219,7 @@ def shape_model(ids, motion, R_pub, last_window, sigma=SIGMA_FLOOR):
                       float(motion.residual), float(np.median(sigma)))
 
 
-def newest_pose(model, ids, u, v, camera='weak-perspective', min_points=6):
+def newest_pose(model, ids, u, v, camera='weak-perspective', min_points=6, prior=None):
     """(R (3, 3), t (u, v, relative depth), rms px, features matched) of the newest frame from a cached shape, or None.
 
     The per-frame half of the factorization: with the shape S known, the frame's motion rows
@@ -224,6 +227,10 @@ def newest_pose(model, ids, u, v, camera='weak-perspective', min_points=6):
     features still in view, then the rotation rows as in eqs. 10-11 (normalised, completed by
     i x j, projected onto SO(3)). One pass of outlier rejection (OUTLIER_FACTOR) drops
     features the labelling got wrong.
+
+    prior: the last published rotation. With it the rotation is solved with orthonormal rows
+    from it at the model's last scale (_rotation_from_prior), which poses a flat or thin set of
+    the model's points too (the one face of a box the rest of which is hidden).
     """
     ids = np.asarray(ids, np.int64)
     pos = np.searchsorted(model.ids, ids)
@@ -240,7 +247,11 @@ def newest_pose(model, ids, u, v, camera='weak-perspective', min_points=6):
         Sk, xk = S[:, keep], x[keep]
         S_bar, x_bar = Sk.mean(axis=1, keepdims=True), xk.mean(axis=0)
         Sc, xc = Sk - S_bar, xk - x_bar
-        R, s = _frame_rotation(Sc, xc)
+        R = None
+        if prior is not None:
+            R, s = _rotation_from_prior(Sc, xc, prior, 1.0 if camera == 'orthographic' else model.scale)
+        if R is None:
+            R, s = _frame_rotation(Sc, xc)
         if R is None:
             return None
         proj = s * (R[:2] @ (S - S_bar)).T + x_bar
@@ -252,7 +263,46 @@ def newest_pose(model, ids, u, v, camera='weak-perspective', min_points=6):
             keep = ~bad
     rms = float(np.sqrt(np.mean(err[keep] ** 2) / 2.0))
     depth = 1.0 if camera == 'orthographic' else 1.0 / s
+    model.scale = float(s)
     return R, np.array([x_bar[0], x_bar[1], depth]), rms, int(im.size)
+
+
+def _rotation_from_prior(Sc, xc, prior, scale, iterations=6):
+    """(R, scale) of one frame from centred shape Sc (3, n) and image points xc (n, 2), by
+    Gauss-Newton on the rotation from `prior` (the last published one) at a fixed scale.
+
+    For a point set that is flat or nearly so (the one face of a box whose other faces are
+    hidden) the unconstrained rows M_f = W_f S^+ are fixed only on its plane, and a plane's
+    tilt only up to sign (C-K section 8), under weak perspective only with the scale given:
+    with the rows kept orthonormal, the scale held at the last frame's (an object's depth
+    changes little per frame) and the start at the last rotation, the solution is the one
+    continuous with it.
+    """
+    if scale is None or not scale > 0:
+        return None, 1.0
+    R = np.asarray(prior, float)
+    for _ in range(iterations):
+        P = R @ Sc                                              # (3, n) points in camera axes
+        r = (scale * P[:2] - xc.T).T.ravel()                    # (2n,) residual, u then v per point
+        # d(R Sc)/dw for R <- exp([w]x) R is -[P]x; of it the image rows (u, v).
+        J = np.empty((P.shape[1], 2, 3))
+        J[:, 0] = scale * np.column_stack([np.zeros(P.shape[1]), P[2], -P[1]])
+        J[:, 1] = scale * np.column_stack([-P[2], np.zeros(P.shape[1]), P[0]])
+        J = J.reshape(-1, 3)
+        step = np.linalg.lstsq(J, -r, rcond=None)[0]
+        R = _nearest_rotation((_rodrigues(step) @ R)[None])[0]
+        if np.linalg.norm(step) < 1e-9:
+            break
+    return R, float(scale)
+
+
+def _rodrigues(w):
+    """Rotation matrix of rotation vector w."""
+    theta = float(np.linalg.norm(w))
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if theta < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + np.sin(theta) / theta * K + (1 - np.cos(theta)) / theta ** 2 * K @ K
 
 
 def _frame_rotation(Sc, xc):
