@@ -24,8 +24,8 @@ from scipy.spatial import cKDTree
 from ms_ros.core import ksubspaces
 from ms_ros.core.association import ObjectAssociator
 from ms_ros.core.fit_process import FitProcess
-from ms_ros.core.pose_tracking import (CAMERA_MODELS, RotationChains, newest_pose, shape_model,
-                                      window_motion, window_sigma)
+from ms_ros.core.pose_tracking import (CAMERA_MODELS, RotationChains, extend_shape, frame_projection,
+                                      newest_pose, shape_model, window_motion, window_sigma)
 from ms_ros.core.registry import make_segmenter
 from ms_ros.core.replay_scoring import relative_rotation_error_deg
 from ms_ros.core.window import SlidingWindow, run_lengths
@@ -204,6 +204,8 @@ _LONG_AGREEMENT_DEG = 10.0
 _WEAKER_SPAN = 0.5
 _WEAKER_TRACKS = 0.8
 _HIDING = 0.2
+# Frames of known pose a new track needs before a kept shape takes its 3-D point.
+_EXTEND_FRAMES = 8
 
 
 def _subspace_residuals(W, lengths, columns, fits):
@@ -780,20 +782,50 @@ class OnlineSegmenter:
             return None
         if (inc is not None and inc[3] >= (_POSE_MEMBERS if kept else 0.5 * n_obj) and np.all(np.isfinite(inc[0]))
                 and inc[2] <= self.pose_residual_factor * model.residual + model.sigma):
+            if kept:
+                self._extend_model(model, check, in_obj, inc[0])
             return inc
         return None
+
+    def _extend_model(self, model, check, in_obj, R):
+        """Record this frame's projection in a kept model and add the object's newer tracks to its
+        shape (extend_shape): features born on the part still in view while the rest is hidden
+        would otherwise leave the shape with too few points to pose the object once those of
+        the fit it came from are gone."""
+        ids, u, v = check.ids[in_obj], check.u[in_obj], check.v[in_obj]
+        A, c = frame_projection(model, R, ids, u, v)
+        model.frames.append((int(check.stamp), A, c))
+        del model.frames[:-self.F]
+        new = ids[~np.isin(ids, model.ids)]
+        if new.size == 0 or len(model.frames) < _EXTEND_FRAMES:
+            return
+        stamps = np.array([f[0] for f in model.frames])
+        rows = np.searchsorted(self.window.stamps, stamps)
+        ok = (rows < self.window.stamps.size)
+        ok[ok] = self.window.stamps[rows[ok]] == stamps[ok]
+        if ok.sum() < _EXTEND_FRAMES:
+            return
+        tracks = self.window.trajectories(new)[rows[ok]]
+        extend_shape(model, np.stack([f[1] for f, k in zip(model.frames, ok) if k]),
+                     np.stack([f[2] for f, k in zip(model.frames, ok) if k]), new, tracks,
+                     min_frames=_EXTEND_FRAMES,
+                     max_rms=self.pose_residual_factor * model.residual + model.sigma)
 
     def _weaker_than(self, obj, model, R_w, motion, win_stamps, member_ids):
         """Whether the object's cached shape should pose it rather than this window fit: the
         object has lost a share _HIDING of the features in view it had at most over the last F
         frames (it is being hidden or leaving the view), and the fit is missing, not general,
         or over much fewer frames or tracks than the fit the shape came from."""
-        counts = self._view_counts.get(obj)
-        if not counts or counts[-1] > (1.0 - _HIDING) * max(counts):
+        if not self._hiding(obj):
             return False
         return (R_w is None or motion is None or motion.degenerate != 'general'
                 or win_stamps.size < _WEAKER_SPAN * model.span
                 or member_ids.size < _WEAKER_TRACKS * model.ids.size)
+
+    def _hiding(self, obj):
+        """Whether obj has lost a share _HIDING of the most features it had in view over the last F frames."""
+        counts = self._view_counts.get(obj)
+        return bool(counts) and counts[-1] <= (1.0 - _HIDING) * max(counts)
 
     def _long_window(self, obj_ids, need, span, degenerate, R_short):
         """window_motion of an object over the longest span of the pose history that `need` of its
