@@ -458,3 +458,39 @@ def test_the_last_features_of_a_leaving_object_keep_its_id():
         assert set(out.object_ids.tolist()) <= ids_before, out.object_ids
     errors, switches = summary(results)
     assert switches == 0 and errors.mean() < 0.01, (switches, errors.mean())
+
+
+def _swept(scene, obj, start, frames, keep):
+    """The scene with an occluding edge sweeping over object `obj` from frame `start`: over
+    `frames` frames the share of its features in view, those rightmost in the image, falls to
+    `keep`, and stays there to the end."""
+    out = Scene([], [], [], [], scene.stamps, scene.rotations)
+    for f in range(len(scene.ids)):
+        mask = np.ones(scene.ids[f].size, bool)
+        if f >= start:
+            share = max(keep, 1.0 - (1.0 - keep) * (f - start) / frames)
+            mine = scene.truth[f] == obj
+            edge = np.quantile(scene.u[f][mine], 1.0 - share)
+            mask = ~mine | (scene.u[f] >= edge)
+        for field in ('ids', 'u', 'v', 'truth'):
+            getattr(out, field).append(getattr(scene, field)[f][mask])
+    return out
+
+
+@pytest.mark.parametrize('seed', [4, 5, 7, 8])
+def test_an_object_mostly_hidden_keeps_its_pose_from_its_cached_shape(seed):
+    # Nine tenths of object 0 are hidden from frame 40 to 60, and the strip in view keeps losing
+    # features and gaining new ones. Window fits of the strip alone are short and thin; the shape
+    # learnt before it hid (extended with the strip's new points) poses it. Measured medians
+    # 2.4 / 1.4 / 1.4 / 2.8 degrees; posed from window fits alone 8.8 / 7.7 / 2.5 / 4.1.
+    from ms_ros.core.replay_scoring import pose_error_summary
+    scene = _swept(make_scene(n_frames=120, seed=seed, points=(150, 90), enter=(0, 0), leave=(None, None),
+                              noise=0.3, churn=0.05), obj=0, start=40, frames=20, keep=0.1)
+    seg = OnlineSegmenter(segmenter_factory=oracle_factory(scene), min_frames=10)
+    results, _ = run(seg, scene)
+    for out, _ in results:
+        assert np.all(np.isfinite(out.rotations)) and np.all(np.isfinite(out.translations))
+    score = pose_error_summary(pose_frames(results, scene), lag=30)
+    hidden = score['per_object'][0]
+    assert hidden['true'] == 0 and hidden['n'] >= 0.5 * len(results)
+    assert hidden['median'] < 3.0, score['per_object']

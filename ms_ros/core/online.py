@@ -900,7 +900,7 @@ class OnlineSegmenter:
             self._pose_models.pop(int(obj), None)
             runs = np.sort(cur_run[in_obj])[::-1]
             need = max(_POSE_MEMBERS, int(np.ceil(0.5 * runs.size)))
-            R_w = motion = None
+            R_w = motion = member_ids = None
             if runs.size >= need and runs[need - 1] >= min_span:
                 span = int(runs[need - 1])
                 members = cols[in_obj & (cur_run >= span)]
