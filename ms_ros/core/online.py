@@ -117,6 +117,13 @@ def _order_candidates(seg, W, sigma=None):
                            _group_residuals(W, labels, k) if complete else None, splits)
     if not out:
         return None
+    if complete and 1 not in out and N >= _MIN_MEMBERS:
+        # One object too, so that the order can fall to one when all but one body left the
+        # view (the shape interaction matrix of one body whose motion is degenerate over a
+        # short window shows blocks, and the fit then proposes no single-object candidate).
+        ones = np.zeros(N, np.int64)
+        groups = _group_residuals(W, ones, 1)
+        out[1] = (ones, float(groups[0]), 0.0, groups, None)
     out['noise'] = 0.0 if sigma is None else float(W.shape[0] * np.median(sigma) ** 2)
     return out
 
@@ -560,12 +567,16 @@ class OnlineSegmenter:
                 checked[k] = min(raw[k], 0.0)
                 valid = valid and not settled
             gains[k] = raw[k] if valid else 0.0
-        k, strong = min(orders), False
+        k, strong = min([o for o in orders if o >= 2] or [1]), False
         # The first model has no history to confirm it: it asks for more evidence.
         bar = self.order_gain * (1.5 if self._order is None else 1.0)
         while gains.get(k, 0.0) >= bar:
             strong = gains[k] >= 4.0 * self.order_gain
             k += 1
+        if k == 2 and 1 in raw and raw[1] < bar:
+            # No split of the window gains what two bodies would: one object (its count judged
+            # on the plain gain: the checks above are for adding an object, not for keeping one).
+            k = 1
         if strong:
             # Objects added on strong evidence are kept on the plain residual gain (below).
             self._confirmed = max(self._confirmed, k)
@@ -619,9 +630,11 @@ class OnlineSegmenter:
         n_fit = int(np.unique(labels[labels >= 0]).size)
         k_w, strong, gains, raw, checked = ((n_fit, False, {}, {}, {}) if n_fit <= 1
                                             else self._window_order(orders, N, T))
-        if self._order is not None and n_fit > k_w:
+        if self._order is not None and n_fit > k_w and (k_w > 1 or raw.get(1, np.inf) >= self.order_gain):
             # The batch segmenter's own choice (subspace silhouette and residual ratio) is
-            # evidence too: an entering object with few tracks gains little residual yet.
+            # evidence too: an entering object with few tracks gains little residual yet. (Not
+            # against one object whose split gains nothing: one body whose motion is degenerate
+            # over the window, which its shape interaction matrix shows as blocks.)
             k_w = n_fit
         if self._order is not None and k_w < self._order:
             in_view = self._objects_in_view(feature_ids)
