@@ -13,7 +13,7 @@ tracker_node:
     diagnostics_period: 1.0               # s
     # KLT (ms_ros/tracking/klt.py)
     max_features: 300
-    min_features: 240                     # re-detect corners below this many tracks
+    min_features: 285                     # re-detect corners below this many tracks (small batches keep the window long)
     quality_level: 0.01
     min_distance: 8.0                     # px
     block_size: 7

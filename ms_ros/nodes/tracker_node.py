@@ -45,7 +45,7 @@ PARAMS = (
           read_only=True),
     # KLT (ms_ros/tracking/klt.py); these may change at runtime.
     Param('max_features', 300, 'features kept per frame', range=(1, 100000)),
-    Param('min_features', 240, 're-detect corners when fewer tracks survive', range=(0, 100000)),
+    Param('min_features', 285, 're-detect corners when fewer tracks survive', range=(0, 100000)),
     Param('quality_level', 0.01, 'Shi-Tomasi corner quality relative to the best', range=(1e-6, 1.0)),
     Param('min_distance', 8.0, 'pixels between features', range=(0.0, 1000.0)),
     Param('block_size', 7, 'corner detector window (pixels)', range=(3, 31), check=_odd),

@@ -49,7 +49,10 @@ class KLTTracker:
                  retry_win_size=7, affine_patch=15, affine_ncc=0.85, affine_iterations=2,
                  affine_max_shift=1.0, affine_every=2):
         self.max_features = int(max_features)
-        self.min_features = int(0.8 * self.max_features if min_features is None else min_features)
+        # Refill in small batches: a batch of a fifth of the features at once makes most tracks of
+        # the window young together, and the segmenter's window (the span most tracks cover)
+        # falls to a few frames, too short to tell similar motions apart.
+        self.min_features = int(0.95 * self.max_features if min_features is None else min_features)
         self.quality_level = float(quality_level)
         self.min_distance = float(min_distance)
         self.block_size = int(block_size)
