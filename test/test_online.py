@@ -494,3 +494,29 @@ def test_an_object_mostly_hidden_keeps_its_pose_from_its_cached_shape(seed):
     hidden = score['per_object'][0]
     assert hidden['true'] == 0 and hidden['n'] >= 0.5 * len(results)
     assert hidden['median'] < 3.0, score['per_object']
+
+
+def test_one_body_left_in_view_is_not_split_when_its_motion_is_degenerate():
+    # Over a short window a body that mostly translates moves in a 2-3 dimensional subspace; its
+    # shape interaction matrix then shows blocks and the batch fit proposes two objects. With
+    # one object among the candidates, the kept count falls to one once the other object left.
+    from ms_ros.core.online import _order_candidates
+    from ms_ros.core.registry import make_segmenter
+    rng = np.random.default_rng(11)
+    T, N = 8, 160
+    P = rng.uniform(-0.5, 0.5, (N, 3))
+    X = np.empty((T, N, 2))
+    for f in range(T):
+        R = Rotation.from_rotvec([0.0, 0.002 * f, 0.0]).as_matrix()
+        X[f] = 320 + 150 * ((P @ R.T)[:, :2] + [0.02 * f, 0.004 * f]) + rng.normal(scale=0.05, size=(N, 2))
+    sigma = np.full(N, 0.1)
+    fit = make_segmenter('sim').fit(X, sigma=sigma)
+    W = np.concatenate([X[..., 0], X[..., 1]], axis=0)
+    orders = _order_candidates(fit, W, sigma)
+    assert 1 in orders and orders[1][0].tolist() == [0] * N
+    seg = OnlineSegmenter()
+    seg._order, seg._frames, seg._order_since = 2, 100, 0     # two objects were kept so far
+    k, strong = seg._window_order(dict(orders), N, T, allow_one=True)[:2]
+    assert k == 1
+    labels = seg._consistent_order(np.asarray(fit.labels_), orders, np.arange(N), T)
+    assert seg.model_order == 1 and np.unique(labels).tolist() == [0]

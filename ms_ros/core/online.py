@@ -531,7 +531,7 @@ class OnlineSegmenter:
             held[np.flatnonzero(in_view)[np.isin(prev, vanishing)]] = True
         return held
 
-    def _window_order(self, orders, N, T):
+    def _window_order(self, orders, N, T, allow_one=False):
         """(object count this window supports, whether the evidence is strong).
 
         Going from k to k+1 objects must lower the total squared distance to the subspaces by
@@ -573,9 +573,11 @@ class OnlineSegmenter:
         while gains.get(k, 0.0) >= bar:
             strong = gains[k] >= 4.0 * self.order_gain
             k += 1
-        if k == 2 and 1 in raw and raw[1] < bar:
+        if allow_one and k == 2 and 1 in raw and raw[1] < bar:
             # No split of the window gains what two bodies would: one object (its count judged
             # on the plain gain: the checks above are for adding an object, not for keeping one).
+            # Only once all but one object left the view, or one is all there was: two bodies
+            # moving alike for a few frames are not merged.
             k = 1
         if strong:
             # Objects added on strong evidence are kept on the plain residual gain (below).
@@ -628,9 +630,12 @@ class OnlineSegmenter:
         orders = dict(orders)
         N = labels.size
         n_fit = int(np.unique(labels[labels >= 0]).size)
+        allow_one = self._order is not None and (
+            self._order == 1 or self._objects_in_view(feature_ids) < self._order)
         k_w, strong, gains, raw, checked = ((n_fit, False, {}, {}, {}) if n_fit <= 1
-                                            else self._window_order(orders, N, T))
-        if self._order is not None and n_fit > k_w and (k_w > 1 or raw.get(1, np.inf) >= self.order_gain):
+                                            else self._window_order(orders, N, T, allow_one))
+        if self._order is not None and n_fit > k_w and (k_w > 1 or not allow_one
+                                                         or raw.get(1, np.inf) >= self.order_gain):
             # The batch segmenter's own choice (subspace silhouette and residual ratio) is
             # evidence too: an entering object with few tracks gains little residual yet. (Not
             # against one object whose split gains nothing: one body whose motion is degenerate

@@ -41,10 +41,12 @@ def make_texture(rng, width_m, height_m, density, kind='blobs', scale=1.0):
     h = max(int(round(height_m * density)), 8)
     area = width_m * height_m
     if kind == 'noise':
-        # Two octaves of band-limited noise: corners everywhere, no flat patches.
-        tex = 255 * (0.6 * _lowpass_noise(rng, (h, w), 0.025 * scale * density)
-                     + 0.4 * _lowpass_noise(rng, (h, w), 0.01 * scale * density))
-        tex = (tex - tex.mean()) * 1.6 + 128
+        # Two octaves of band-limited noise: corners everywhere, no flat patches, and about as
+        # strong as the blobs' and checkers' (the detector keeps the strongest corners of the
+        # whole image: a softer surface next to them would get few tracks).
+        tex = 255 * (0.5 * _lowpass_noise(rng, (h, w), 0.02 * scale * density)
+                     + 0.5 * _lowpass_noise(rng, (h, w), 0.006 * scale * density))
+        tex = (tex - tex.mean()) * 2.5 + 128
     else:
         tex = (60 + 140 * _lowpass_noise(rng, (h, w), 0.08 * scale * density)).astype(np.float32)
         if kind == 'checker':
