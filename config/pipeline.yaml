@@ -39,7 +39,7 @@ segmentation_node:
     order_split_gate: 3.0                 # model order: split gain a group needs to be compared
     compute_poses: true
     pose_history: 60                     # frames of tracks the poses may be fitted over
-    camera_model: weak-perspective   # or orthographic: the affine camera of the poses
+    camera_model: weak-perspective   # or orthographic (affine), or perspective for close-ups
     background_fit: process
 tracker_node:
   ros__parameters: {}

@@ -357,6 +357,11 @@ def test_the_segmenter_takes_the_bag_camera_unless_the_parameters_choose(capsys,
     assert replay.bag_camera_model(repo_root / 'bags' / 'transparent_features') == 'orthographic'
     assert replay.bag_camera_model(repo_root / 'bags' / 'two_bodies') == 'weak-perspective'
     assert replay.bag_camera_model(tmp_path) is None
+    pinhole = tmp_path / 'pinhole'
+    pinhole.mkdir()
+    (pinhole / 'metadata.yaml').write_text('rosbag2_bagfile_information:\n  custom_data:\n'
+                                            '    ms_ros.camera_model: pinhole\n')
+    assert replay.bag_camera_model(pinhole) == 'perspective'     # close-ups: 4-D subspaces
     res, _ = _replay_json(capsys, tmp_path, repo_root / 'bags' / 'transparent_features')
     assert res['camera_model_from_bag'] == 'orthographic'
     chosen = tmp_path / 'chosen.yaml'

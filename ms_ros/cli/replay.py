@@ -124,9 +124,8 @@ def _sets_parameter(params, name):
 
 
 def bag_camera_model(bag):
-    """The affine camera model a synthetic bag records in its metadata (ms_ros.camera_model), or None.
-
-    ms-synth writes the scene's camera there; a pinhole scene has no affine model of its own.
+    """The segmenter's camera_model for the camera a synthetic bag records in its metadata
+    (ms_ros.camera_model, written by ms-synth), or None: a pinhole scene is 'perspective'.
     """
     import yaml
     meta = Path(bag) / 'metadata.yaml' if Path(bag).is_dir() else Path(bag).with_name('metadata.yaml')
@@ -135,7 +134,8 @@ def bag_camera_model(bag):
         model = (info.get('custom_data') or {}).get('ms_ros.camera_model')
     except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError):
         return None
-    return model if model in ('orthographic', 'weak-perspective') else None
+    return {'pinhole': 'perspective'}.get(model, model) if model in (
+        'orthographic', 'weak-perspective', 'pinhole') else None
 
 
 class Progress:

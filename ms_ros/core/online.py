@@ -72,20 +72,21 @@ def _fit(factory, params, Xs, sigma, warm=None):
         seg.fit(Xs, sigma=sigma, **(warm or {}))
         W = np.concatenate([Xs[..., 0], Xs[..., 1]], axis=0)          # 2T x N, eq. 1
         labels = np.asarray(seg.labels_, np.int64)
-        return (_refined(W, labels, int(labels.max()) + 1 if labels.size else 0),
-                getattr(seg, 'rank_', None), time.perf_counter() - t0, _order_candidates(seg, W, sigma))
+        d = int(params.get('d', 3))                  # the fit's affine subspace dimension
+        return (_refined(W, labels, int(labels.max()) + 1 if labels.size else 0, d),
+                getattr(seg, 'rank_', None), time.perf_counter() - t0, _order_candidates(seg, W, sigma, d))
     except (ValueError, ArithmeticError, np.linalg.LinAlgError, RuntimeError) as exc:
         return exc
 
 
-def _refined(W, labels, k):
+def _refined(W, labels, k, d=3):
     """k-group labels after K-subspaces steps (ms_ros.core.ksubspaces) when W is complete."""
     if k < 2 or not np.isfinite(W).all():
         return labels
-    return ksubspaces.refine_if_better(W, labels, k, d=min(3, W.shape[0] - 1))
+    return ksubspaces.refine_if_better(W, labels, k, d=min(d, W.shape[0] - 1))
 
 
-def _order_candidates(seg, W, sigma=None):
+def _order_candidates(seg, W, sigma=None, d=3):
     """{k: (labels, mean squared subspace distance, silhouette, (k,) group distances, (k,) split gains)}.
 
     One entry per object count the fit tried, and 'noise': the squared distance the tracker's
@@ -106,15 +107,15 @@ def _order_candidates(seg, W, sigma=None):
     for k, cand in sorted(cands.items()):
         labels = np.asarray(cand[1], np.int64)
         if k in rss and labels.shape == (N,) and np.isfinite(cand[0]):
-            labels = _refined(W, labels, int(k))
+            labels = _refined(W, labels, int(k), d)
             splits = None
             if complete and k - 1 in out:
                 # Only the groups that the step from k - 1 objects leaves whole are compared.
                 parent, parent_of = _split_parent(out[k - 1][0], labels, int(k))
                 if parent is not None:
-                    splits = _split_gains(W, labels, int(k), groups=np.flatnonzero(parent_of != parent))
+                    splits = _split_gains(W, labels, int(k), d=d, groups=np.flatnonzero(parent_of != parent))
             out[int(k)] = (labels, float(rss[k]), float(cand[0]),
-                           _group_residuals(W, labels, k) if complete else None, splits)
+                           _group_residuals(W, labels, k, d) if complete else None, splits)
     if not out:
         return None
     if complete and 1 not in out and N >= _MIN_MEMBERS:
@@ -122,21 +123,21 @@ def _order_candidates(seg, W, sigma=None):
         # view (the shape interaction matrix of one body whose motion is degenerate over a
         # short window shows blocks, and the fit then proposes no single-object candidate).
         ones = np.zeros(N, np.int64)
-        groups = _group_residuals(W, ones, 1)
+        groups = _group_residuals(W, ones, 1, d)
         out[1] = (ones, float(groups[0]), 0.0, groups, None)
     out['noise'] = 0.0 if sigma is None else float(W.shape[0] * np.median(sigma) ** 2)
     return out
 
 
-def _group_residuals(W, labels, k):
-    """(k,) mean squared distance of each group's trajectories to the group's own 3-D affine subspace."""
+def _group_residuals(W, labels, k, d=3):
+    """(k,) mean squared distance of each group's trajectories to the group's own d-dimensional affine subspace."""
     out = np.full(k, np.inf)
     for g in range(k):
         Wg = W[:, labels == g]
         if Wg.shape[1] < _MIN_MEMBERS:
             continue
         s = np.linalg.svd(Wg - Wg.mean(axis=1, keepdims=True), compute_uv=False)
-        out[g] = float(np.sum(s[3:] ** 2) / Wg.shape[1])
+        out[g] = float(np.sum(s[d:] ** 2) / Wg.shape[1])
     return out
 
 
@@ -273,9 +274,13 @@ class OnlineSegmenter:
         self.spatial_neighbours = int(spatial_neighbours)
         self.young_confidence = float(young_confidence)
         self.compute_poses = bool(compute_poses)
-        if camera_model not in CAMERA_MODELS:
-            raise ValueError(f'camera_model must be one of {CAMERA_MODELS}, got {camera_model!r}')
+        if camera_model not in CAMERA_MODELS + ('perspective',):
+            raise ValueError(f'camera_model must be one of {CAMERA_MODELS + ("perspective",)}, got {camera_model!r}')
         self.camera_model = camera_model
+        # A perspective camera (close-ups): each body's trajectories leave its 3-D affine subspace
+        # by the depth variation, to first order along one more direction, so it is segmented in
+        # 4-D affine subspaces (sim's d) and posed as weak perspective, the nearest affine model.
+        self._pose_camera = 'weak-perspective' if camera_model == 'perspective' else camera_model
         # Published rotations per object id, to chain each window's gauge onto the last ones.
         self.pose_chains = RotationChains(history=self.F)
         # Per-frame poses from each object's cached shape (pose_tracking.newest_pose). The window
@@ -442,6 +447,8 @@ class OnlineSegmenter:
     def _params(self):
         params = dict(self.segmenter_params)
         params.setdefault('n_objects', self.n_objects)
+        if self.method == 'sim' and not self._injected_factory and self.camera_model == 'perspective':
+            params.setdefault('d', 4)
         return params
 
     def _job(self, Xs, sigma, warm=None):
@@ -725,6 +732,8 @@ class OnlineSegmenter:
             Wk = W[:, members]
             mean = Wk.mean(axis=1)
             U, s, _ = np.linalg.svd(Wk - mean[:, None], full_matrices=False)
+            # (3-D also under 'perspective': a feature joins an object between fits only on the
+            # affine model's test, which measured slightly better than the fit's 4-D one.)
             d = min(3, s.size)
             # Residual of the members themselves: the noise scale this object's fit leaves.
             resid = np.sqrt(np.sum(s[d:] ** 2) / max((Wk.shape[0] - d) * (Wk.shape[1] - d - 1), 1))
@@ -792,7 +801,7 @@ class OnlineSegmenter:
         kept = kept or model.kept
         _, published = self.pose_chains.published(obj)
         try:
-            inc = newest_pose(model, check.ids[in_obj], check.u[in_obj], check.v[in_obj], self.camera_model,
+            inc = newest_pose(model, check.ids[in_obj], check.u[in_obj], check.v[in_obj], self._pose_camera,
                               min_points=_POSE_MEMBERS if kept else max(
                                   _POSE_MEMBERS, int(np.ceil(0.5 * model.ids.size))),
                               prior=published[-1] if kept and published.size else None)
@@ -868,7 +877,7 @@ class OnlineSegmenter:
         keep = run >= long_span
         sigma = window_sigma(hist.sigma[np.searchsorted(hist.ids, obj_ids[keep])])
         try:
-            R_w, t, motion = window_motion(X[-long_span:, keep], self.camera_model, sigma,
+            R_w, t, motion = window_motion(X[-long_span:, keep], self._pose_camera, sigma,
                                            return_motion=True)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
             return None
@@ -930,7 +939,7 @@ class OnlineSegmenter:
                           if int(obj) in self._long_general else None)
                 if longer is None:
                     try:
-                        R_w, win_t, motion = window_motion(X[-span:, members], self.camera_model, sigma,
+                        R_w, win_t, motion = window_motion(X[-span:, members], self._pose_camera, sigma,
                                                            return_motion=True)
                         translations[k] = win_t[-1]
                     except (ValueError, ArithmeticError, np.linalg.LinAlgError):
@@ -939,7 +948,7 @@ class OnlineSegmenter:
                     # (A plane is solved orthographically: over a longer span a weak-perspective
                     # camera's scale changes too much for that.)
                     if motion is not None and (motion.degenerate == 'general' or (
-                            motion.degenerate == 'planar' and self.camera_model == 'orthographic')):
+                            motion.degenerate == 'planar' and self._pose_camera == 'orthographic')):
                         longer = self._long_window(check.ids[in_obj], need, span, motion.degenerate, R_w)
                 self._long_general.discard(int(obj))
                 if longer is not None:

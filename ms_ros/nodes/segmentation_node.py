@@ -91,8 +91,9 @@ PARAMS = (
     Param('compute_poses', True, 'estimate per-object rotation and translation'),
     Param('pose_history', 60, 'frames of tracks kept for the poses: objects are fitted over the longest span '
           'half their tracks cover (at most this), <= window_frames = the window only', range=(0, 10000)),
-    Param('camera_model', 'weak-perspective', 'affine camera model of the per-object poses',
-          choices=('orthographic', 'weak-perspective')),
+    Param('camera_model', 'weak-perspective', 'camera model: orthographic or weak-perspective (affine), or '
+          'perspective (close-ups: 4-D subspaces per object, poses as weak perspective)',
+          choices=('orthographic', 'weak-perspective', 'perspective')),
     Param('background_fit', 'process', 'where the batch segmenter runs while frames are labelled from the last '
           'model: process (no shared GIL), thread, or off (in line, every run_every frames)',
           choices=('process', 'thread', 'off')),
