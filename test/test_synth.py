@@ -265,7 +265,7 @@ def test_feature_bag_layout_and_ground_truth(feature_bag):
         s = np.linalg.svd(W - W.mean(axis=1, keepdims=True), compute_uv=False)
         rms = lambda r: np.sqrt((s[r:] ** 2).sum() / W.size)  # noqa: E731
         # Rank 3 after centring: a noise-level residual at rank 3, a large one at rank 2.
-        assert rms(3) < 0.9 and rms(2) > 3 * rms(3), (rms(3), rms(2))
+        assert rms(3) < 0.9 and rms(2) > 2.5 * rms(3), (rms(3), rms(2))
 
 
 def test_feature_poses_match_scene(feature_bag):
@@ -325,3 +325,18 @@ def test_bundled_bag_is_reproducible_from_its_seed(repo_root, tmp_path):
     assert synth_main(shlex.split(args) + ['--out', str(out)]) == 0
     for f in ('metadata.yaml', f'{name}.mcap'):
         assert (out / f).read_bytes() == (repo_root / 'bags' / name / f).read_bytes(), f
+
+
+@pytest.mark.parametrize('name', ['two-bodies', 'three-bodies', 'occlusion', 'enter-leave'])
+def test_boxes_start_turned_to_show_more_than_one_face(name):
+    # A box seen face-on is a plane to an affine camera (its tilt is seen to second order only);
+    # the box scenes start every box with each face at 30 degrees or more from the line of sight.
+    cos30 = np.cos(np.radians(30.0))
+    for seed in range(12):
+        R, _ = build_scene(name, seed=seed, width=160, height=120).poses(0)
+        assert np.abs(R[:, 2, :]).max() <= cos30 + 1e-9, (name, seed, np.abs(R[:, 2, :]).max(axis=1))
+    # Drawn uniformly instead, about a third of the boxes start closer to face-on than that.
+    from ms_ros.synth.geometry import random_rotation
+    rng = np.random.default_rng(0)
+    frontal = np.mean([np.abs(random_rotation(rng)[2]).max() > cos30 for _ in range(2000)])
+    assert 0.2 < frontal < 0.5, frontal

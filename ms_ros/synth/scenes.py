@@ -55,11 +55,25 @@ class _Ctx:
         return max(self.camera.f / depth, 24.0)
 
 
+def _oblique_rotation(rng, min_angle_deg=30.0):
+    """A random box orientation whose faces all make min_angle_deg or more with the line of sight.
+
+    A box seen face-on shows one face: a plane, whose tilt an affine camera sees only to second
+    order (C-K section 8). The box scenes are about bodies in general 3-D motion; the degenerate
+    shapes have their own scene (planar-linear).
+    """
+    while True:
+        R0 = random_rotation(rng)
+        # The camera's optical axis in the box's frame against each face normal (the box axes).
+        if np.max(np.abs(R0[2])) <= np.cos(np.radians(min_angle_deg)):
+            return R0
+
+
 def _box_body(rng, ctx, name, size, x0, rot_speed, drift, wobble, kind=None, R0=None, period=None):
     """A textured box with smooth 3-D motion: rot_speed rad/frame about a random axis."""
     kind = kind or ('blobs', 'checker', 'noise')[int(rng.integers(3))]
     motion = SmoothMotion(
-        R0=random_rotation(rng) if R0 is None else R0, x0=np.asarray(x0, dtype=float),
+        R0=_oblique_rotation(rng) if R0 is None else R0, x0=np.asarray(x0, dtype=float),
         w=rot_speed * _unit(rng), a=0.15 * _unit(rng), v=np.asarray(drift, dtype=float),
         b=np.asarray(wobble, dtype=float) * rng.uniform(0.7, 1.0, size=3),
         period=float(period or rng.uniform(100, 160)), phase=float(rng.uniform(0, 2 * np.pi)))
