@@ -53,10 +53,13 @@ PROBE = textwrap.dedent('''
     discovery = time.monotonic() - t0
     # Seen in the graph is not yet matched: play the bag (stamps running on) until labels come,
     # then measure over n_frames more.
-    span = stamp_to_ns(images[-1].header.stamp) - stamp_to_ns(images[0].header.stamp) + 33_333_333
+    # Forward then backward (the scene stays continuous: a jump back to the first frame is a
+    # tracker restart to the segmenter), stamps running on at 30 Hz.
+    t_first = stamp_to_ns(images[0].header.stamp)
     def play(k):
-        img = images[k % len(images)]
-        stamp = stamp_to_ns(img.header.stamp) + (k // len(images)) * span
+        i = k % (2 * len(images) - 2)
+        img = images[i if i < len(images) else 2 * len(images) - 2 - i]
+        stamp = t_first + k * 33_333_333
         img.header.stamp.sec, img.header.stamp.nanosec = divmod(stamp, 10**9)
         sent[stamp] = time.monotonic()
         pub.publish(img)
