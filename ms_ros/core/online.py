@@ -211,6 +211,8 @@ _LONG_AGREEMENT_DEG = 10.0
 # shape came from does not replace it while the shape still poses the object's features.
 _WEAKER_SPAN = 0.5
 _WEAKER_TRACKS = 0.8
+# An object that lost this share of the most features it had in view over the last F frames is
+# being hidden (or is leaving): only then may its cached shape outlast the window fits.
 _HIDING = 0.2
 # Frames of known pose a new track needs before a kept shape takes its 3-D point.
 _EXTEND_FRAMES = 8
@@ -514,6 +516,9 @@ class OnlineSegmenter:
             for obj, n in enumerate(sizes):
                 if n:
                     self._object_peak[obj] = max(self._object_peak.get(obj, 0), int(n))
+        # Only objects of the model are remembered (ids are never reused: the dict stays small).
+        current = set(self._member_obj.tolist())
+        self._object_peak = {o: n for o, n in self._object_peak.items() if o in current}
         self._fit_frames = T
         return True
 
@@ -794,8 +799,9 @@ class OnlineSegmenter:
     def _pose_from_model(self, model, check, in_obj, obj, kept=False):
         """newest_pose of the object's features in this frame from its cached shape, None if it no longer fits.
 
-        A model kept through flat window fits (kept) poses from as few as _POSE_MEMBERS of its
-        points, a flat set of them too (next to the last published rotation).
+        A model kept while its object hides (kept; see _weaker_than) poses from as few as
+        _POSE_MEMBERS of its points, a flat set of them too, from the last published rotation,
+        and takes in the object's newer tracks (_extend_model).
         """
         n_obj = int(in_obj.sum())
         kept = kept or model.kept
