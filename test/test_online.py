@@ -520,3 +520,41 @@ def test_one_body_left_in_view_is_not_split_when_its_motion_is_degenerate():
     assert k == 1
     labels = seg._consistent_order(np.asarray(fit.labels_), orders, np.arange(N), T)
     assert seg.model_order == 1 and np.unique(labels).tolist() == [0]
+
+
+def _hidden_then_back(scene, obj, start, frames, back):
+    """The scene with object `obj` hidden feature by feature from frame `start` over `frames`
+    frames down to 3 tracks (ones still alive at frame `back`), all of it in view again from
+    frame `back` on, with the features born meanwhile."""
+    out = Scene([], [], [], [], scene.stamps, scene.rotations)
+    last = np.sort(scene.ids[back][scene.truth[back] == obj])[:3]
+    order = None
+    for f in range(len(scene.ids)):
+        ids, truth = scene.ids[f], scene.truth[f]
+        mask = np.ones(ids.size, bool)
+        if start <= f < back:
+            mine = ids[truth == obj]
+            if order is None:
+                order = np.concatenate([last, np.setdiff1d(mine, last)])
+            n = max(3, int(round(order.size * (1 - (f - start) / frames))))
+            mask = (truth != obj) | np.isin(ids, order[:n])
+        for field in ('ids', 'u', 'v', 'truth'):
+            getattr(out, field).append(getattr(scene, field)[f][mask])
+    return out
+
+
+def test_an_object_back_from_almost_hidden_gets_its_id_back():
+    # Object 2 is hidden down to 3 tracks, which keep its id (held), then comes back with new
+    # tracks: they form a new object in the fit, which the held tracks show to be object 2.
+    scene = _hidden_then_back(make_scene(n_frames=150, seed=2, points=(100, 90, 60), enter=(0, 0, 0),
+                                         leave=(None, None, None), churn=0.01),
+                              obj=2, start=40, frames=30, back=90)
+    seg = OnlineSegmenter(method='sim', run_every=1, min_frames=10, background='off', compute_poses=False)
+    results, _ = run(seg, scene)
+    first = results[30][0]
+    before = int(np.bincount(first.labels[scene.truth[30 + seg.min_frames - 1] == 2]).argmax())
+    for out, truth in results[100 - seg.min_frames + 1:]:
+        labs = out.labels[truth == 2]
+        assert np.mean(labs == before) >= 0.9, (before, np.unique(labs, return_counts=True))
+    # (Its first frames back, before the fit sees it, its tracks go with their neighbours.)
+    assert max(out.object_ids.max() for out, _ in results) == 2

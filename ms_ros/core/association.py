@@ -69,6 +69,11 @@ class ObjectAssociator:
         self._remember(feats, out[valid])
         return out
 
+    def rename(self, old_id, new_id):
+        """Remember every feature of object old_id as new_id (one object found to be another)."""
+        self._obj[self._obj == int(old_id)] = int(new_id)
+        self._remember(np.zeros(0, np.int64), np.zeros(0, np.int64))   # merge duplicate pairs
+
     def lookup(self, feature_ids):
         """Most recent stable object id remembered for each feature id, -1 if none."""
         feature_ids = np.asarray(feature_ids, np.int64).ravel()

@@ -507,7 +507,9 @@ class OnlineSegmenter:
         labels, self._rank, self._segment_seconds = outcome[:3]
         if len(outcome) > 3 and outcome[3] and self.n_objects is None:
             labels = self._consistent_order(labels, outcome[3], ids_sel, T)
+        before = set(self._member_obj.tolist())
         fitted_obj = self.associator.update(ids_sel, labels)
+        fitted_obj = self._rejoin_hidden(ids_sel, fitted_obj, before, held_ids, held_obj, T)
         order = np.argsort(np.concatenate([ids_sel, held_ids]), kind='stable')
         self._member_ids = np.concatenate([ids_sel, held_ids])[order]
         self._member_obj = np.concatenate([fitted_obj, held_obj])[order]
@@ -521,6 +523,44 @@ class OnlineSegmenter:
         self._object_peak = {o: n for o, n in self._object_peak.items() if o in current}
         self._fit_frames = T
         return True
+
+    def _rejoin_hidden(self, ids_sel, fitted_obj, before, held_ids, held_obj, T):
+        """Object ids of a fit, where a new object is a held one coming back: it takes the held id.
+
+        An object hidden down to a few tracks keeps its id on them (_held); its tracks born
+        when it comes back form a new object in the fit. When the held tracks lie in that new
+        object's affine subspace over the fit's frames (within assign_threshold times its own
+        noise, as a feature joins an object in _label), the new object is the held one.
+        """
+        if held_ids.size == 0:
+            return fitted_obj
+        fitted_obj = fitted_obj.copy()
+        for new in [int(o) for o in np.unique(fitted_obj[fitted_obj >= 0]) if int(o) not in before]:
+            group = ids_sel[fitted_obj == new]
+            for held in [int(h) for h in np.unique(held_obj[held_obj >= 0])]:
+                if group.size >= 2 * _MIN_MEMBERS and self._fits_subspace(group, held_ids[held_obj == held], T):
+                    fitted_obj[fitted_obj == new] = held
+                    self.associator.rename(new, held)
+                    break
+        return fitted_obj
+
+    def _fits_subspace(self, group_ids, other_ids, T):
+        """Whether the tracks other_ids lie in the affine subspace of group_ids over the last T frames."""
+        X = self.window.trajectories(np.concatenate([group_ids, other_ids]))[-T:]
+        seen = np.isfinite(X).all(axis=(0, 2))
+        n = group_ids.size
+        if seen[:n].sum() < 2 * _MIN_MEMBERS or not seen[n:].any():
+            return False
+        W = np.concatenate([X[..., 0], X[..., 1]], axis=0)
+        Wg, Wo = W[:, :n][:, seen[:n]], W[:, n:][:, seen[n:]]
+        mean = Wg.mean(axis=1, keepdims=True)
+        U, s, _ = np.linalg.svd(Wg - mean, full_matrices=False)
+        d = min(3, s.size)
+        noise = max(np.sqrt(np.sum(s[d:] ** 2) / max((W.shape[0] - d) * (Wg.shape[1] - d - 1), 1)),
+                    self.noise_floor)
+        r = (Wo - mean) - U[:, :d] @ (U[:, :d].T @ (Wo - mean))
+        rms = np.sqrt(np.sum(r ** 2, axis=0) / W.shape[0])
+        return bool(np.median(rms) <= self.assign_threshold * noise)
 
     def _held(self, win_ids, run):
         """Window columns whose label is held rather than refitted: the last tracked features of an
