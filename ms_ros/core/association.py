@@ -72,7 +72,7 @@ class ObjectAssociator:
     def rename(self, old_id, new_id):
         """Remember every feature of object old_id as new_id (one object found to be another)."""
         self._obj[self._obj == int(old_id)] = int(new_id)
-        self._remember(np.zeros(0, np.int64), np.zeros(0, np.int64))   # merge duplicate pairs
+        self._keep_youngest(self._feat, self._obj, self._age)
 
     def lookup(self, feature_ids):
         """Most recent stable object id remembered for each feature id, -1 if none."""
@@ -92,7 +92,11 @@ class ObjectAssociator:
         feat = np.concatenate([feature_ids, self._feat])
         obj = np.concatenate([object_ids, self._obj])
         age = np.concatenate([np.zeros(feature_ids.size, np.int64), age])
-        # Keep one pair per (feature, object), the youngest; lexsort keys: last is primary.
+        self._keep_youngest(feat, obj, age)
+
+    def _keep_youngest(self, feat, obj, age):
+        """Store one pair per (feature, object), the youngest, and none older than memory."""
+        # lexsort keys: last is primary.
         order = np.lexsort((age, obj, feat))
         feat, obj, age = feat[order], obj[order], age[order]
         first = np.ones(feat.size, bool)

@@ -129,6 +129,16 @@ def _order_candidates(seg, W, sigma=None, d=3):
     return out
 
 
+def _affine_basis(Wk, d, noise_floor):
+    """(mean (2T,), basis (2T, d), noise) of trajectories Wk (2T, n): their d-dimensional affine
+    subspace and the residual std its own members leave (not below noise_floor)."""
+    mean = Wk.mean(axis=1)
+    U, s, _ = np.linalg.svd(Wk - mean[:, None], full_matrices=False)
+    d = min(d, s.size)
+    resid = np.sqrt(np.sum(s[d:] ** 2) / max((Wk.shape[0] - d) * (Wk.shape[1] - d - 1), 1))
+    return mean, U[:, :d], max(resid, noise_floor)
+
+
 def _group_residuals(W, labels, k, d=3):
     """(k,) mean squared distance of each group's trajectories to the group's own d-dimensional affine subspace."""
     out = np.full(k, np.inf)
@@ -553,12 +563,8 @@ class OnlineSegmenter:
             return False
         W = np.concatenate([X[..., 0], X[..., 1]], axis=0)
         Wg, Wo = W[:, :n][:, seen[:n]], W[:, n:][:, seen[n:]]
-        mean = Wg.mean(axis=1, keepdims=True)
-        U, s, _ = np.linalg.svd(Wg - mean, full_matrices=False)
-        d = min(3, s.size)
-        noise = max(np.sqrt(np.sum(s[d:] ** 2) / max((W.shape[0] - d) * (Wg.shape[1] - d - 1), 1)),
-                    self.noise_floor)
-        r = (Wo - mean) - U[:, :d] @ (U[:, :d].T @ (Wo - mean))
+        mean, U, noise = _affine_basis(Wg, 3, self.noise_floor)
+        r = (Wo - mean[:, None]) - U @ (U.T @ (Wo - mean[:, None]))
         rms = np.sqrt(np.sum(r ** 2, axis=0) / W.shape[0])
         return bool(np.median(rms) <= self.assign_threshold * noise)
 
@@ -682,8 +688,8 @@ class OnlineSegmenter:
         orders = dict(orders)
         N = labels.size
         n_fit = int(np.unique(labels[labels >= 0]).size)
-        allow_one = self._order is not None and (
-            self._order == 1 or self._objects_in_view(feature_ids) < self._order)
+        in_view = self._objects_in_view(feature_ids) if self._order is not None else 0
+        allow_one = self._order is not None and (self._order == 1 or in_view < self._order)
         k_w, strong, gains, raw, checked = ((n_fit, False, {}, {}, {}) if n_fit <= 1
                                             else self._window_order(orders, N, T, allow_one))
         if self._order is not None and n_fit > k_w and (k_w > 1 or not allow_one
@@ -694,7 +700,6 @@ class OnlineSegmenter:
             # over the window, which its shape interaction matrix shows as blocks.)
             k_w = n_fit
         if self._order is not None and k_w < self._order:
-            in_view = self._objects_in_view(feature_ids)
             if in_view < self._order:
                 # An object left the view: fewer objects at once (but never below the window's).
                 k_w, strong = max(k_w, in_view), True
@@ -774,15 +779,9 @@ class OnlineSegmenter:
             members = cols[(labels == obj) & (cur_run >= L)]
             if members.size < _MIN_MEMBERS:
                 continue
-            Wk = W[:, members]
-            mean = Wk.mean(axis=1)
-            U, s, _ = np.linalg.svd(Wk - mean[:, None], full_matrices=False)
             # (3-D also under 'perspective': a feature joins an object between fits only on the
             # affine model's test, which measured slightly better than the fit's 4-D one.)
-            d = min(3, s.size)
-            # Residual of the members themselves: the noise scale this object's fit leaves.
-            resid = np.sqrt(np.sum(s[d:] ** 2) / max((Wk.shape[0] - d) * (Wk.shape[1] - d - 1), 1))
-            bases[int(obj)] = (mean, U[:, :d], max(resid, self.noise_floor), members)
+            bases[int(obj)] = (*_affine_basis(W[:, members], 3, self.noise_floor), members)
         todo = np.flatnonzero((labels < 0) & (cur_run >= self.min_assign_frames))
         if todo.size == 0 or not bases:
             return labels, bases, W
@@ -845,12 +844,15 @@ class OnlineSegmenter:
         """
         n_obj = int(in_obj.sum())
         kept = kept or model.kept
-        _, published = self.pose_chains.published(obj)
+        prior = None
+        if kept:
+            _, published = self.pose_chains.published(obj)
+            prior = published[-1] if published.size else None
         try:
             inc = newest_pose(model, check.ids[in_obj], check.u[in_obj], check.v[in_obj], self._pose_camera,
                               min_points=_POSE_MEMBERS if kept else max(
                                   _POSE_MEMBERS, int(np.ceil(0.5 * model.ids.size))),
-                              prior=published[-1] if kept and published.size else None)
+                              prior=prior)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
             return None
         if (inc is not None and inc[3] >= (_POSE_MEMBERS if kept else 0.5 * n_obj) and np.all(np.isfinite(inc[0]))

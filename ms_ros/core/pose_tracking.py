@@ -194,7 +194,7 @@ class ShapeModel:
     sigma: float = SIGMA_FLOOR  # median tracker std of its features at the fit, pixels
     age: int = 0             # frames since the window fit
     scale: float = None      # image scale s of the last frame posed from it (weak perspective)
-    kept: bool = False       # kept through window fits that came out flat (see newest_pose)
+    kept: bool = False       # kept while its object hides (OnlineSegmenter._weaker_than)
     span: int = 0            # frames of the window fit it came from
     # While kept: per posed frame (stamp, A (2, 3), c (2,)), image = A @ shape + c (extend_shape).
     frames: list = field(default_factory=list)
@@ -234,10 +234,7 @@ def newest_pose(model, ids, u, v, camera='weak-perspective', min_points=6, prior
     from it at the model's last scale (_rotation_from_prior), which poses a flat or thin set of
     the model's points too (the one face of a box the rest of which is hidden).
     """
-    ids = np.asarray(ids, np.int64)
-    pos = np.searchsorted(model.ids, ids)
-    found = pos < model.ids.size
-    found[found] = model.ids[pos[found]] == ids[found]
+    found, pos = _in_model(model, ids)
     ic = np.flatnonzero(found)
     im = pos[ic]
     if im.size < max(min_points, 4):
@@ -269,14 +266,20 @@ def newest_pose(model, ids, u, v, camera='weak-perspective', min_points=6, prior
     return R, np.array([x_bar[0], x_bar[1], depth]), rms, int(im.size)
 
 
+def _in_model(model, ids):
+    """(whether each id has a point in the model, its column there where it has)."""
+    ids = np.asarray(ids, np.int64)
+    pos = np.minimum(np.searchsorted(model.ids, ids), max(model.ids.size - 1, 0))
+    found = model.ids[pos] == ids if model.ids.size else np.zeros(ids.size, bool)
+    return found, pos
+
+
 def frame_projection(model, R, ids, u, v):
     """(A (2, 3), c (2,)) of a frame posed at rotation R from model: image = A @ shape + c.
 
     A = s R[:2] at the model's scale; c is the median offset over the model's points in view.
     """
-    ids = np.asarray(ids, np.int64)
-    pos = np.minimum(np.searchsorted(model.ids, ids), model.ids.size - 1)
-    found = model.ids[pos] == ids
+    found, pos = _in_model(model, ids)
     A = model.scale * np.asarray(R, float)[:2]
     x = np.column_stack([np.asarray(u, float)[found], np.asarray(v, float)[found]])
     c = np.median(x - (A @ model.shape[:, pos[found]]).T, axis=0)
@@ -328,6 +331,7 @@ def _rotation_from_prior(Sc, xc, prior, scale, iterations=6):
     """
     if scale is None or not scale > 0:
         return None, 1.0
+    from scipy.spatial.transform import Rotation   # a slow import, and only hidden objects need it
     R = np.asarray(prior, float)
     for _ in range(iterations):
         P = R @ Sc                                              # (3, n) points in camera axes
@@ -338,19 +342,10 @@ def _rotation_from_prior(Sc, xc, prior, scale, iterations=6):
         J[:, 1] = scale * np.column_stack([-P[2], np.zeros(P.shape[1]), P[0]])
         J = J.reshape(-1, 3)
         step = np.linalg.lstsq(J, -r, rcond=None)[0]
-        R = _nearest_rotation((_rodrigues(step) @ R)[None])[0]
+        R = _nearest_rotation((Rotation.from_rotvec(step).as_matrix() @ R)[None])[0]
         if np.linalg.norm(step) < 1e-9:
             break
     return R, float(scale)
-
-
-def _rodrigues(w):
-    """Rotation matrix of rotation vector w."""
-    theta = float(np.linalg.norm(w))
-    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-    if theta < 1e-12:
-        return np.eye(3) + K
-    return np.eye(3) + np.sin(theta) / theta * K + (1 - np.cos(theta)) / theta ** 2 * K @ K
 
 
 def _frame_rotation(Sc, xc):

@@ -35,7 +35,7 @@ class KLTTracker:
     Drift: translation-only LK follows a turning surface's gradient-weighted
     centre, not the point, by the same small amount every frame (0.15-0.3 px per
     10 frames on the synthetic boxes). With `affine_patch` > 0 every track is
-    registered each frame to its first appearance (an `affine_patch` square)
+    registered every `affine_every` frames to its first appearance (an `affine_patch` square)
     under an affine warp (Shi & Tomasi 1994; affine_refine.py), which removes it;
     an alignment that fails (correlation below `affine_ncc`, or a shift beyond
     `affine_max_shift` px from LK's answer) keeps LK's position for that frame.
