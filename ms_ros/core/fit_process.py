@@ -102,7 +102,9 @@ def serve_fits():
         try:
             fn, args = pickle.load(stdin)
         except (EOFError, OSError):
-            return
+            # Every result is flushed: skip the interpreter's teardown of numpy and scipy,
+            # which the parent's shutdown() would otherwise wait for (about 0.15 s).
+            os._exit(0)
         try:
             result = fn(*args)
         except Exception as exc:     # reported to the parent as a failed fit, never a dead child
