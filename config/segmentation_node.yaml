@@ -32,6 +32,8 @@ segmentation_node:
     assign_threshold: 4.0
     spatial_neighbours: 5
     young_confidence: 0.5                # younger features: posterior needed for a label
+    reacquire_radius: 6.0                # px: a new feature where a lost track went takes its label
+    reacquire_confidence: 0.9            # (as a prior of this weight), 0 px = off
     min_overlap: 3
     id_memory: 30
     order_gain: 3.0                       # model order: evidence one more object needs (noise units)

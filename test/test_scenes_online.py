@@ -81,3 +81,16 @@ def test_a_perspective_camera_segments_close_ups_in_four_dimensional_subspaces()
     # The node's choices: anything else is refused with the list.
     with pytest.raises(ValueError, match='perspective'):
         OnlineSegmenter(camera_model='pinhole')
+
+
+@pytest.mark.parametrize('seed', [1, 4])
+def test_features_redetected_on_a_lost_track_keep_its_object_in_transparent_clouds(seed):
+    # The three clouds overlap in the image, so a new feature's image neighbours say little
+    # about its object; the tracker drops 1 % of tracks per frame and re-acquires their points
+    # under new ids. A new feature where a lost track would be takes that track's label as a
+    # prior (ms_ros.core.reacquisition). Measured: 0.6 % / 1.4 % wrong, 1.7 % / 2.5 % without.
+    with_memory, _ = replay('transparent', seed, frames=90, size=(640, 480))
+    without, _ = replay('transparent', seed, frames=90, size=(640, 480), reacquire_radius=0)
+    assert with_memory['misclassification'] <= 0.02, with_memory['misclassification']
+    assert with_memory['misclassification'] < without['misclassification'] - 0.007, (
+        with_memory['misclassification'], without['misclassification'])

@@ -24,6 +24,7 @@ from scipy.spatial import cKDTree
 from ms_ros.core import ksubspaces
 from ms_ros.core.association import ObjectAssociator
 from ms_ros.core.fit_process import FitProcess
+from ms_ros.core.reacquisition import LostTrackMemory
 from ms_ros.core.pose_tracking import (CAMERA_MODELS, RotationChains, extend_shape, frame_projection,
                                       newest_pose, shape_model, window_motion, window_sigma)
 from ms_ros.core.registry import make_segmenter
@@ -258,7 +259,8 @@ class OnlineSegmenter:
     def __init__(self, method='sim', F=30, run_every=1, min_frames=12, min_track_frames=8,
                  coverage=0.8, segmenter_params=None, n_objects=None, min_assign_frames=3,
                  assign_threshold=4.0, noise_floor=0.5, min_overlap=3, id_memory=30,
-                 spatial_neighbours=5, young_confidence=0.5, compute_poses=True, background=False,
+                 spatial_neighbours=5, young_confidence=0.5, reacquire_radius=6.0,
+                 reacquire_confidence=0.9, compute_poses=True, background=False,
                  segmenter_factory=None,
                  camera_model='weak-perspective', warm_start=True, order_gain=3.0,
                  order_persistence=5, order_min_fraction=0.03, order_silhouette_drop=0.25,
@@ -285,6 +287,12 @@ class OnlineSegmenter:
         self.noise_floor = float(noise_floor)
         self.spatial_neighbours = int(spatial_neighbours)
         self.young_confidence = float(young_confidence)
+        # A young feature within reacquire_radius px of where a track lost in the last 3 frames
+        # would be takes its label as a prior of reacquire_confidence (0 px: off).
+        if not 0.0 < float(reacquire_confidence) < 1.0:
+            raise ValueError(f'reacquire_confidence must lie in (0, 1), got {reacquire_confidence}')
+        self.reacquire_confidence = float(reacquire_confidence)
+        self._reacquired = LostTrackMemory(radius=max(float(reacquire_radius), 0.0))
         self.compute_poses = bool(compute_poses)
         if camera_model not in CAMERA_MODELS + ('perspective',):
             raise ValueError(f'camera_model must be one of {CAMERA_MODELS + ("perspective",)}, got {camera_model!r}')
@@ -375,6 +383,7 @@ class OnlineSegmenter:
             self._pose_window.reset()
         self.associator.reset()
         self._clear_model()
+        self._reacquired.reset()
 
     # -- per frame ---------------------------------------------------------
     def process(self, ids, u, v, sigma=None, stamp=0):
@@ -387,10 +396,12 @@ class OnlineSegmenter:
             # Time went backwards (a looped bag): the old model describes another scene.
             self.associator.reset()
             self._clear_model()
+            self._reacquired.reset()
             if self._pose_window is not None:
                 self._pose_window.reset()
         if not check.accepted:
             return None
+        self._reacquired.observe(check.ids, check.u, check.v)
         if self._pose_window is not None and self.compute_poses:
             # Frames the segmentation window has accepted and checked for a tracker restart.
             self._pose_window.push(check.ids, check.u, check.v, check.sigma, check.stamp, check_restart=False)
@@ -413,6 +424,7 @@ class OnlineSegmenter:
         cols = np.searchsorted(win_ids, check.ids)
         labels, bases, W = self._label(X, run, cols, check.ids)
         labels = self._label_young(labels, run[cols], check, W, cols, bases)
+        self._reacquired.record(check.ids, check.u, check.v, labels)
         object_ids = np.unique(labels[labels >= 0])
         rotations, translations = self._poses(X, run, cols, labels, object_ids, bases, check)
         stats = {
@@ -818,6 +830,13 @@ class OnlineSegmenter:
         votes = labels[known][nn.reshape(young.size, k)]
         counts = (votes[:, :, None] == objs[None, None, :]).sum(axis=1)
         log_post = np.log((counts + 0.5) / (k + 0.5 * objs.size))
+        taken = self._reacquired.inherited(check.ids[young])
+        has = np.flatnonzero(np.isin(taken, objs)) if objs.size > 1 else np.zeros(0, np.int64)
+        if has.size:
+            # A re-detected lost track: its old label against the rest, shared evenly.
+            q = self.reacquire_confidence
+            log_post[has] += np.where(objs[None, :] == taken[has, None], np.log(q),
+                                      np.log((1 - q) / (objs.size - 1)))
         moving = np.flatnonzero(cur_run[young] >= 2)
         if bases and moving.size and all(int(o) in bases for o in objs):
             lengths = np.minimum(cur_run[young[moving]], W.shape[0] // 2)
