@@ -33,6 +33,7 @@ segmentation_node:
     spatial_neighbours: 5
     young_confidence: 0.5                # younger features: posterior needed for a label
     reacquire_radius: 6.0                # px: a new feature where a lost track went takes its label
+    reacquire_frames: 6                  # frames a lost track is remembered for that
     reacquire_confidence: 0.9            # (as a prior of this weight), 0 px = off
     min_overlap: 3
     id_memory: 30

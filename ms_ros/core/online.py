@@ -260,7 +260,7 @@ class OnlineSegmenter:
                  coverage=0.8, segmenter_params=None, n_objects=None, min_assign_frames=3,
                  assign_threshold=4.0, noise_floor=0.5, min_overlap=3, id_memory=30,
                  spatial_neighbours=5, young_confidence=0.5, reacquire_radius=6.0,
-                 reacquire_confidence=0.9, compute_poses=True, background=False,
+                 reacquire_frames=6, reacquire_confidence=0.9, compute_poses=True, background=False,
                  segmenter_factory=None,
                  camera_model='weak-perspective', warm_start=True, order_gain=3.0,
                  order_persistence=5, order_min_fraction=0.03, order_silhouette_drop=0.25,
@@ -287,12 +287,14 @@ class OnlineSegmenter:
         self.noise_floor = float(noise_floor)
         self.spatial_neighbours = int(spatial_neighbours)
         self.young_confidence = float(young_confidence)
-        # A young feature within reacquire_radius px of where a track lost in the last 3 frames
-        # would be takes its label as a prior of reacquire_confidence (0 px: off).
+        # A young feature within reacquire_radius px of where a track lost in the last
+        # reacquire_frames frames would be takes its label as a prior of reacquire_confidence
+        # (0 px: off).
         if not 0.0 < float(reacquire_confidence) < 1.0:
             raise ValueError(f'reacquire_confidence must lie in (0, 1), got {reacquire_confidence}')
         self.reacquire_confidence = float(reacquire_confidence)
-        self._reacquired = LostTrackMemory(radius=max(float(reacquire_radius), 0.0))
+        self._reacquired = LostTrackMemory(radius=max(float(reacquire_radius), 0.0),
+                                           frames=max(int(reacquire_frames), 1))
         self.compute_poses = bool(compute_poses)
         if camera_model not in CAMERA_MODELS + ('perspective',):
             raise ValueError(f'camera_model must be one of {CAMERA_MODELS + ("perspective",)}, got {camera_model!r}')

@@ -6,7 +6,9 @@ feature is too young for the subspace test, and where objects overlap in the ima
 transparent clouds of Costeira-Kanade section 6.1) its image neighbours say nothing about its
 object either. Measured on the transparent image bags: 50-56 % of new corners lie within 2 px
 of where a track lost in the last 3 frames would be, and 96-97 % of those lie on the lost
-track's object (occlusion bags: 12-14 % and 73-83 %, hence a prior, not a verdict).
+track's object (occlusion bags: 12-14 % and 73-83 %, hence a prior, not a verdict). Dots
+that cross stay lost for a few frames: remembered for 6 frames within 6 px, the transparent
+image bags. young features went from 56-66 % to 19-23 % wrong.
 
 LostTrackMemory keeps, for `frames` frames, the last position, image velocity and label of each
 lost track, and gives each new feature within `radius` px of a lost track's predicted position
@@ -20,7 +22,7 @@ class LostTrackMemory:
     """observe(ids, u, v) at each frame before labelling, record(ids, u, v, labels) after it;
     inherited(ids) -> the label each feature took over from a lost track, -1 for none."""
 
-    def __init__(self, radius=3.0, frames=3):
+    def __init__(self, radius=6.0, frames=6):
         self.radius = float(radius)
         self.frames = int(frames)
         self.reset()

@@ -76,7 +76,8 @@ PARAMS = (
     Param('young_confidence', 0.5, 'younger features: posterior (neighbours, last motion) needed to take a label',
           range=(0.0, 1.0)),
     Param('reacquire_radius', 6.0, 'younger features: a new one within this many px of where a track lost '
-          'in the last 3 frames would be takes its label as a prior, 0 = off', range=(0.0, 1000.0)),
+          'in the last reacquire_frames frames would be takes its label as a prior, 0 = off', range=(0.0, 1000.0)),
+    Param('reacquire_frames', 6, 'younger features: frames a lost track is remembered for that', range=(1, 1000)),
     Param('reacquire_confidence', 0.9, 'younger features: weight of that prior on the lost track\'s label',
           range=(0.01, 0.99)),
     Param('min_overlap', 3, 'shared features for an object to keep its id', range=(1, 100000)),
@@ -108,7 +109,7 @@ PARAMS = (
 # Parameters that rebuild the OnlineSegmenter when changed at runtime.
 _SEGMENTER_KEYS = ('method', 'segmenter_params', 'window_frames', 'run_every', 'min_frames', 'min_track_frames',
                    'coverage', 'n_objects', 'min_assign_frames', 'assign_threshold', 'spatial_neighbours',
-                   'young_confidence', 'reacquire_radius', 'reacquire_confidence', 'pose_history', 'min_overlap', 'id_memory', 'compute_poses', 'camera_model', 'background_fit',
+                   'young_confidence', 'reacquire_radius', 'reacquire_frames', 'reacquire_confidence', 'pose_history', 'min_overlap', 'id_memory', 'compute_poses', 'camera_model', 'background_fit',
                    'order_gain', 'order_persistence', 'order_noise_floor', 'order_coherence',
                    'order_split_ratio', 'order_split_gate')
 
@@ -123,6 +124,7 @@ def make_online_segmenter(values):
         n_objects=values['n_objects'] or None, min_assign_frames=values['min_assign_frames'],
         assign_threshold=values['assign_threshold'], spatial_neighbours=values['spatial_neighbours'],
         young_confidence=values['young_confidence'], reacquire_radius=values['reacquire_radius'],
+        reacquire_frames=values['reacquire_frames'],
         reacquire_confidence=values['reacquire_confidence'], pose_history=values['pose_history'],
         min_overlap=values['min_overlap'], id_memory=values['id_memory'],
         order_gain=values['order_gain'], order_persistence=values['order_persistence'],
