@@ -266,3 +266,44 @@ def test_shape_solve_survives_views_without_depth():
     assert np.isfinite(S).all()
     np.testing.assert_allclose(S[:2], C.mean(axis=0).T, atol=1e-6)
     np.testing.assert_allclose(S[2], 0.0, atol=1e-6)
+
+
+def _turning_plane(seed, F=30, noise=0.3, growth=0.004):
+    """A fronto-parallel textured plane turning 1.7 deg over the window while its image grows by
+    `growth` (a camera moving towards it: the moving-camera scene's background)."""
+    rng = np.random.default_rng(seed)
+    S = np.vstack([rng.uniform(-300, 300, 80), rng.uniform(-220, 220, 80), np.zeros(80)])
+    w = rng.normal(size=3) * np.array([1, 1, 0.3])
+    R = Rotation.from_rotvec(np.outer(np.linspace(0, 1, F), w * 0.03 / np.linalg.norm(w))).as_matrix()
+    s = np.linspace(1 - growth / 2, 1 + growth / 2, F)
+    X = s[:, None, None] * np.einsum('fij,jp->fpi', R[:, :2], S) + np.array([320.0, 240.0])
+    return X + rng.normal(scale=noise, size=X.shape), R, s
+
+
+def test_a_plane_under_weak_perspective_takes_a_linear_scale_trend():
+    # The orthographic constraints read a 0.4 % growth as a tilt of several degrees; a linear
+    # scale trend explains it (measured: max errors 16.5 deg summed over 8 seeds, against
+    # 25.1 orthographically; 3 seeds at 6.8 / 6.8 / 3.5 deg fall to 3.0 / 2.8 / 2.5).
+    wp_errors, ortho_errors = [], []
+    for seed in range(8):
+        X, R, s = _turning_plane(seed)
+        wp = recover_shape_and_motion(X, camera='weak-perspective', sigma=0.3)
+        ortho = recover_shape_and_motion(X, camera='orthographic', sigma=0.3)
+        assert wp.degenerate == 'planar'
+        assert_proper_rotations(wp.rotations)
+        wp_errors.append(relative_rotation_error_deg(wp.rotations, R))
+        ortho_errors.append(relative_rotation_error_deg(ortho.rotations, R))
+        if not np.allclose(wp.scales, 1.0):
+            # When a trend is taken, it is the true one (growth 0.004 within 15 %).
+            assert abs((wp.scales[-1] - wp.scales[0]) - 0.004) < 0.0006, wp.scales[[0, -1]]
+    assert sum(wp_errors) < 0.75 * sum(ortho_errors), (np.round(wp_errors, 2), np.round(ortho_errors, 2))
+
+
+def test_a_plane_of_constant_scale_keeps_the_orthographic_solution():
+    # No trend to explain: the weak-perspective solution is the orthographic one.
+    for seed in range(4):
+        X, R, _ = _turning_plane(seed, growth=0.0)
+        wp = recover_shape_and_motion(X, camera='weak-perspective', sigma=0.3)
+        ortho = recover_shape_and_motion(X, camera='orthographic', sigma=0.3)
+        np.testing.assert_allclose(wp.scales, 1.0)
+        np.testing.assert_allclose(wp.rotations, ortho.rotations, atol=1e-9)

@@ -79,8 +79,8 @@ def _refit_without_outliers(X, motion, camera, sigma):
 def window_motion(X_obj, camera='weak-perspective', sigma=1.0, return_motion=False):
     """(rotations (F, 3, 3) or None if undetermined, (u, v, relative depth) (F, 3)) of one window.
 
-    Section 2.2 with the noise model of section 9 at pixel std sigma; a plane (section 8) is
-    solved orthographically under weak perspective too (a near-constant scale over a window).
+    Section 2.2 with the noise model of section 9 at pixel std sigma; a plane (section 8) under
+    weak perspective takes a scale that changes linearly over the window, or none.
     return_motion adds the ObjectMotion (its shape NaN for points rejected as outliers).
     """
     if camera not in CAMERA_MODELS:
@@ -88,13 +88,11 @@ def window_motion(X_obj, camera='weak-perspective', sigma=1.0, return_motion=Fal
     X = np.asarray(X_obj, dtype=float)
     # One registration and rank test serves both camera models (the rank does not depend on it).
     reg = _register(X, sigma)
-    used = 'orthographic' if reg.degenerate == 'planar' else camera
-    motion = _solve(reg, used)
+    motion = _solve(reg, camera)
     if motion.degenerate == 'general':
-        motion = _refit_without_outliers(X, motion, used, sigma)
+        motion = _refit_without_outliers(X, motion, camera, sigma)
     n_complete = int(np.isfinite(X).all(axis=(0, 2)).sum())
-    determined = X.shape[0] >= 3 and n_complete >= 4 and (
-        motion.degenerate == 'general' or (motion.degenerate == 'planar' and used == 'orthographic'))
+    determined = X.shape[0] >= 3 and n_complete >= 4 and motion.degenerate in ('general', 'planar')
     rotations = np.asarray(motion.rotations, float) if determined else None
     # Published position: the image centroid (u, v) and the depth relative to the window's
     # mean depth, 1 / s_f (1 under orthography), the only depth an affine camera tells.

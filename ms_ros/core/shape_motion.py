@@ -83,15 +83,17 @@ def metric_upgrade(M_hat, camera='orthographic'):
     return E * np.sqrt(np.clip(w, 0.0, None))
 
 
-def planar_metric_upgrade(M_hat):
+def planar_metric_upgrade(M_hat, scale_trend=False):
     """B with M_hat B = the in-plane columns of the rotation rows of a planar object (section 8).
 
     For a plane, W* = M_hat S_hat has rank 2 and M_hat B holds the first two columns of
     i_f, j_f: the leading 2 x 2 block N_f of a rotation (in the object's plane axes),
     whose largest singular value is exactly 1. L = B B^T solves
     lambda_max(A_f L A_f^T) = 1 for every frame (A_f = rows f, F+f of M_hat) in least
-    squares (the rank-2 counterpart of eqs. 10-11). Orthographic only: with a free scale
-    per frame (weak perspective) these constraints vanish.
+    squares (the rank-2 counterpart of eqs. 10-11). Orthographic: with a free scale per
+    frame (weak perspective) these constraints vanish. scale_trend: returns (B, scales (F,)),
+    the scales of one linear trend in time when it explains the constraints' misfit
+    (_refine_planar_trend), else ones.
     """
     F = M_hat.shape[0] // 2
     A = np.stack([M_hat[:F], M_hat[F:]], axis=1)                     # (F, 2, 2)
@@ -101,8 +103,49 @@ def planar_metric_upgrade(M_hat):
     G = np.column_stack([AtA[:, 0, 0], 2 * AtA[:, 0, 1], AtA[:, 1, 1], -np.linalg.det(A) ** 2])
     l0 = np.linalg.lstsq(G, np.ones(F), rcond=None)[0][:3]
     l = _refine_planar(A, l0)
+    scales = np.ones(F)
+    if scale_trend:
+        l, scales = _refine_planar_trend(A, l)
     w, E = np.linalg.eigh(np.array([[l[0], l[1]], [l[1], l[2]]]))
-    return E * np.sqrt(np.clip(w, 0.0, None))
+    B = E * np.sqrt(np.clip(w, 0.0, None))
+    return (B, scales) if scale_trend else B
+
+
+# A scale trend is taken only where it leaves this share of the orthographic misfit or less:
+# moving-camera backgrounds measure 0.01-0.08, one face of a box at the edge of an occluder
+# 0.2-0.5 (there the fourth unknown only adds noise to the tilt).
+_TREND_EXPLAINS = 0.1
+
+
+def _refine_planar_trend(A, l):
+    """(l, scales (F,)): lambda_max(A_f L A_f^T) = s_f^2 with s_f = 1 + alpha t_f, t in [-1, 1].
+
+    Weak perspective: a camera moving in depth scales a plane's image by a few tenths of a per
+    cent over a window, which the orthographic constraint (s_f = 1) reads as a tilt of several
+    degrees (cos 5 deg = 0.996). A scale moves both singular values of A_f alike and a tilt one,
+    so one linear trend is told apart from the plane's turn. Kept only when it explains most of
+    the misfit (_TREND_EXPLAINS), L stays definite and the scale changes by under 20 %.
+    """
+    from scipy.optimize import least_squares    # only planes under weak perspective need it
+    F = A.shape[0]
+    if F < 5:
+        return l, np.ones(F)
+    t = np.linspace(-1.0, 1.0, F)
+    a, b = A[:, 0], A[:, 1]
+    G = np.concatenate([_sym2_rows(a, a), _sym2_rows(a, b), _sym2_rows(b, b)])
+
+    def misfit(x):
+        return _planar_residual(G, x[:3])[0] + 1.0 - (1.0 + x[3] * t) ** 2
+
+    def jacobian(x):
+        return np.column_stack([_planar_residual(G, x[:3])[1], -2.0 * (1.0 + x[3] * t) * t])
+
+    x0 = np.append(l, 0.0)
+    res = least_squares(misfit, x0, jac=jacobian, method='lm', xtol=1e-10, ftol=1e-10)
+    if not (res.success and np.sum(res.fun ** 2) <= _TREND_EXPLAINS * np.sum(misfit(x0) ** 2)
+            and _definite(res.x[:3]) and abs(res.x[3]) < 0.2):
+        return l, np.ones(F)
+    return res.x[:3], 1.0 + res.x[3] * t
 
 
 def _planar_residual(G, l):
@@ -393,8 +436,9 @@ def _solve(reg, camera):
     degenerate = reg.degenerate
     ones = np.ones(F)
     scales = ones.copy()
-    # A plane's rotations follow from orthographic views only (planar_metric_upgrade).
-    plane_solvable = degenerate == 'planar' and camera == 'orthographic' and F >= 3 and n >= 4
+    # A plane's rotations follow from orthographic views, or weak-perspective ones whose scale
+    # follows one linear trend (planar_metric_upgrade).
+    plane_solvable = degenerate == 'planar' and F >= 3 and n >= 4
     if degenerate == 'general':
         M_hat = reg.U[:, :3] * np.sqrt(reg.s[:3])                    # eq. 6
         M = M_hat @ metric_upgrade(M_hat, camera)                    # eqs. 9-11
@@ -402,8 +446,12 @@ def _solve(reg, camera):
         scales = ones.copy() if camera == 'orthographic' else scales / scales.mean()
     elif plane_solvable:
         M_hat = reg.U[:, :2] * np.sqrt(reg.s[:2])
-        B = planar_metric_upgrade(M_hat)
-        i, j = _complete_planar_rows(np.stack([M_hat[:F] @ B, M_hat[F:] @ B], axis=1))
+        if camera == 'weak-perspective':
+            B, scales = planar_metric_upgrade(M_hat, scale_trend=True)
+        else:
+            B = planar_metric_upgrade(M_hat)
+        N = np.stack([M_hat[:F] @ B, M_hat[F:] @ B], axis=1) / scales[:, None, None]
+        i, j = _complete_planar_rows(N)
         R = _continuous_mirrors(_nearest_rotation(np.stack([i, j, np.cross(i, j)], axis=1)))
     if degenerate == 'general' or plane_solvable:
         R = R @ R[0].T                                               # gauge: R_0 = I
