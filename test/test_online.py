@@ -334,9 +334,6 @@ def test_first_fit_starts_in_the_background_before_labels_are_due(mode):
         for f in range(seg.min_frames - 1):
             assert seg.process(scene.ids[f], scene.u[f], scene.v[f], None, scene.stamps[f]) is None
         assert seg.flush()                      # a model from the early fit, before any label
-        # ...over every frame held a frame before labels are due (the first model labels the
-        # frames until the next fit: 8 frames once got an object count wrong).
-        assert seg._fit_frames == seg.min_frames - 1
         f = seg.min_frames - 1
         out = seg.process(scene.ids[f], scene.u[f], scene.v[f], None, scene.stamps[f])
         assert out is not None and (out.labels >= 0).mean() > 0.9

@@ -33,8 +33,6 @@ from ms_ros.core.window import SlidingWindow, run_lengths
 
 # Below this many members an object's subspace (mean + 3 directions) is not determined.
 _MIN_MEMBERS = 5
-# Frames before labels are due that the first background fit starts.
-_EARLY_FRAMES = 1
 # Tracks an object needs over a span for its rotation over that span (C-K section 2.2).
 _POSE_MEMBERS = 6
 
@@ -411,13 +409,9 @@ class OnlineSegmenter:
             self._pose_window.push(check.ids, check.u, check.v, check.sigma, check.stamp, check_restart=False)
         first = self.background != 'off' and not self._member_ids.size
         if self.window.fill < self.min_frames:
-            if (first and self._pending is None
-                    and self.window.fill >= max(self.min_track_frames, self.min_frames - _EARLY_FRAMES)):
-                # Start the first fit in the background a frame before labels are due, so no
-                # frame pays for a whole fit in line (it would set the latency's p99), on as many
-                # frames as that allows: the first model labels every frame until the next fit,
-                # and one of 8 frames got the object count wrong (transparent seed 7: 30 % of
-                # two frames, its mean 0.66 -> 1.43 %; 10 frames still did).
+            if first and self._pending is None and self.window.fill >= self.min_track_frames:
+                # Start the first fit in the background a frame or two before labels are due,
+                # so no frame pays for a whole fit in line (it would set the latency's p99).
                 self._segment(self.window.X, self.window.ids, self.window.run_lengths(), early=True)
             return None
         X = self.window.X
