@@ -558,3 +558,59 @@ def test_an_object_back_from_almost_hidden_gets_its_id_back():
         assert np.mean(labs == before) >= 0.9, (before, np.unique(labs, return_counts=True))
     # (Its first frames back, before the fit sees it, its tracks go with their neighbours.)
     assert max(out.object_ids.max() for out, _ in results) == 2
+
+
+def test_an_object_split_in_two_by_the_warm_start_competes_merged_for_one_object_fewer(monkeypatch):
+    # The warm start narrows sim's rank scan to its own rank per object; the spectral cut for
+    # one object fewer can then be poor, and an object split in two by a first short window
+    # stays split, its split judged against that poor cut. When two of the warm start's groups
+    # merged (and refined) fit at least as well as all of them, that labelling competes for one
+    # object fewer. (Moving-camera feature bag seed 5 at 30 Hz: 8.4-8.9 % wrong -> 2.9 %.)
+    # K-subspaces would mend this toy poor cut by itself: refinement of the fit's own
+    # candidates is held off to stand for cuts of real windows that it does not mend.
+    from ms_ros.core import online, subspace
+    from ms_ros.core.online import _order_candidates
+    rng = np.random.default_rng(3)
+    F = 12
+    bodies = []
+    for _ in range(3):
+        S = rng.uniform(-50, 50, (3, 40))
+        R = Rotation.from_rotvec(np.outer(np.linspace(0, 1, F), rng.normal(size=3) * 0.4)).as_matrix()
+        X = np.einsum('fij,jp->fpi', R[:, :2], S) + rng.uniform(100, 500, 2)
+        bodies.append(X + rng.normal(scale=0.3, size=X.shape))
+    X = np.concatenate(bodies, axis=1)
+    W = np.concatenate([X[..., 0], X[..., 1]], axis=0)
+    truth = np.repeat([0, 1, 2], 40)
+    split = np.where(np.arange(120) < 20, 3, truth)                # body 0 in two halves...
+    split[80:85] = 3                                               # ...one with 5 of body 2
+    poor = np.where(truth == 2, 1, 0)                              # bodies 1 and 2 together,
+    poor = np.where(np.arange(120) < 20, 2, poor)                  # body 0 in two
+
+    def rss(labels, k):
+        D = subspace.affine_subspace_distances(W, labels, k, 3)
+        return float(D[labels, np.arange(labels.size)].mean())
+
+    class Fit:
+        candidates_ = {3: (0.5, poor), 4: (0.6, split)}
+        residuals_ = {3: rss(poor, 3), 4: rss(split, 4)}
+
+    real_refined, real_merge, merging = online._refined, online._best_merge, []
+
+    def refined(W, labels, k, d=3):
+        # Only the merge's own refinement runs: the fit's candidates stay as the fit gave them.
+        return real_refined(W, labels, k, d) if merging else labels
+
+    def best_merge(*args):
+        merging.append(True)
+        try:
+            return real_merge(*args)
+        finally:
+            merging.pop()
+    monkeypatch.setattr(online, '_refined', refined)
+    monkeypatch.setattr(online, '_best_merge', best_merge)
+    cold = _order_candidates(Fit, W, None, 3)
+    assert misclassification(cold[3][0], truth) > 0.1                 # the poor cut stays
+    warm = _order_candidates(Fit, W, None, 3, warm_k=4)
+    assert misclassification(warm[3][0], truth) == 0.0
+    assert warm[3][1] <= Fit.residuals_[4]
+    np.testing.assert_array_equal(warm[4][0], cold[4][0])

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ms_ros.core import ksubspaces
+from ms_ros.core import ksubspaces, subspace
 from ms_ros.core.association import ObjectAssociator
 from ms_ros.core.fit_process import FitProcess
 from ms_ros.core.reacquisition import LostTrackMemory
@@ -75,7 +75,8 @@ def _fit(factory, params, Xs, sigma, warm=None):
         labels = np.asarray(seg.labels_, np.int64)
         d = int(params.get('d', 3))                  # the fit's affine subspace dimension
         return (_refined(W, labels, int(labels.max()) + 1 if labels.size else 0, d),
-                getattr(seg, 'rank_', None), time.perf_counter() - t0, _order_candidates(seg, W, sigma, d))
+                getattr(seg, 'rank_', None), time.perf_counter() - t0,
+                _order_candidates(seg, W, sigma, d, warm_k=_warm_objects(warm)))
     except (ValueError, ArithmeticError, np.linalg.LinAlgError, RuntimeError) as exc:
         return exc
 
@@ -87,7 +88,13 @@ def _refined(W, labels, k, d=3):
     return ksubspaces.refine_if_better(W, labels, k, d=min(d, W.shape[0] - 1))
 
 
-def _order_candidates(seg, W, sigma=None, d=3):
+def _warm_objects(warm):
+    """Number of objects in a warm start's labels (0 without one)."""
+    init = None if not warm else warm.get('init_labels')
+    return 0 if init is None else int(np.unique(init[init >= 0]).size)
+
+
+def _order_candidates(seg, W, sigma=None, d=3, warm_k=0):
     """{k: (labels, mean squared subspace distance, silhouette, (k,) group distances, (k,) split gains)}.
 
     One entry per object count the fit tried, and 'noise': the squared distance the tracker's
@@ -97,6 +104,7 @@ def _order_candidates(seg, W, sigma=None, d=3):
 
     Only from a segmenter that estimated n and exposes candidates_ and residuals_ (sim); None
     otherwise. The online layer chooses the model order from these over successive windows.
+    warm_k: objects of the fit's warm start (see _best_merge).
     """
     cands = getattr(seg, 'candidates_', None)
     rss = getattr(seg, 'residuals_', None)
@@ -104,19 +112,31 @@ def _order_candidates(seg, W, sigma=None, d=3):
         return None
     N = W.shape[1]
     complete = np.isfinite(W).all()
-    out = {}
+    labs, resid, sils = {}, {}, {}
     for k, cand in sorted(cands.items()):
         labels = np.asarray(cand[1], np.int64)
         if k in rss and labels.shape == (N,) and np.isfinite(cand[0]):
-            labels = _refined(W, labels, int(k), d)
-            splits = None
-            if complete and k - 1 in out:
-                # Only the groups that the step from k - 1 objects leaves whole are compared.
-                parent, parent_of = _split_parent(out[k - 1][0], labels, int(k))
-                if parent is not None:
-                    splits = _split_gains(W, labels, int(k), d=d, groups=np.flatnonzero(parent_of != parent))
-            out[int(k)] = (labels, float(rss[k]), float(cand[0]),
-                           _group_residuals(W, labels, k, d) if complete else None, splits)
+            labs[int(k)] = _refined(W, labels, int(k), d)
+            resid[int(k)], sils[int(k)] = float(rss[k]), float(cand[0])
+    k = int(warm_k)
+    if complete and k - 1 >= 2 and k in labs and k - 1 in labs:
+        # A warm start narrows the rank scan to its own rank per object, where the spectral cut
+        # for one object fewer can be poor, and an object split in two by a first short window
+        # then stays split: the split is judged against that poor cut. When two of the k
+        # objects merged (and refined) fit at least as well as all k, the k-th explains nothing.
+        merged = _best_merge(W, labs[k], k, d)
+        if merged is not None and merged[1] <= min(resid[k], resid[k - 1]):
+            labs[k - 1], resid[k - 1], sils[k - 1] = merged
+    out = {}
+    for k in sorted(labs):
+        labels = labs[k]
+        splits = None
+        if complete and k - 1 in out:
+            # Only the groups that the step from k - 1 objects leaves whole are compared.
+            parent, parent_of = _split_parent(out[k - 1][0], labels, int(k))
+            if parent is not None:
+                splits = _split_gains(W, labels, int(k), d=d, groups=np.flatnonzero(parent_of != parent))
+        out[k] = (labels, resid[k], sils[k], _group_residuals(W, labels, k, d) if complete else None, splits)
     if not out:
         return None
     if complete and 1 not in out and N >= _MIN_MEMBERS:
@@ -128,6 +148,25 @@ def _order_candidates(seg, W, sigma=None, d=3):
         out[1] = (ones, float(groups[0]), 0.0, groups, None)
     out['noise'] = 0.0 if sigma is None else float(W.shape[0] * np.median(sigma) ** 2)
     return out
+
+
+def _best_merge(W, labels, k, d=3):
+    """(labels, mean squared subspace distance, subspace silhouette) of the best k - 1 group
+    labelling made by merging two of the k groups and refining (K-subspaces); None if none is."""
+    best = None
+    for a in range(k):
+        for b in range(a + 1, k):
+            merged = np.where(labels == b, a, labels)
+            merged = _refined(W, np.where(merged > b, merged - 1, merged), k - 1, d)
+            D = subspace.affine_subspace_distances(W, merged, k - 1, d)
+            ok = np.flatnonzero(merged >= 0)
+            rss = float(D[merged[ok], ok].mean()) if ok.size else np.inf
+            if np.isfinite(rss) and (best is None or rss < best[1]):
+                best = (merged, rss, D)
+    if best is None:
+        return None
+    merged, rss, D = best
+    return merged, rss, float(subspace.subspace_silhouette(D, merged))
 
 
 def _affine_basis(Wk, d, noise_floor):
