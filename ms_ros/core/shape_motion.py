@@ -125,8 +125,8 @@ def _refine_planar_trend(A, l):
     degrees (cos 5 deg = 0.996). A scale moves both singular values of A_f alike and a tilt one,
     so one linear trend is told apart from the plane's turn. Kept only when it explains most of
     the misfit (_TREND_EXPLAINS), L stays definite and the scale changes by under 20 %.
+    Levenberg-Marquardt on the 4 unknowns (_levenberg_marquardt).
     """
-    from scipy.optimize import least_squares    # only planes under weak perspective need it
     F = A.shape[0]
     if F < 5:
         return l, np.ones(F)
@@ -135,17 +135,16 @@ def _refine_planar_trend(A, l):
     G = np.concatenate([_sym2_rows(a, a), _sym2_rows(a, b), _sym2_rows(b, b)])
 
     def misfit(x):
-        return _planar_residual(G, x[:3])[0] + 1.0 - (1.0 + x[3] * t) ** 2
-
-    def jacobian(x):
-        return np.column_stack([_planar_residual(G, x[:3])[1], -2.0 * (1.0 + x[3] * t) * t])
+        r, J = _planar_residual(G, x[:3])
+        s = 1.0 + x[3] * t
+        return r + 1.0 - s * s, np.column_stack([J, -2.0 * s * t])
 
     x0 = np.append(l, 0.0)
-    res = least_squares(misfit, x0, jac=jacobian, method='lm', xtol=1e-10, ftol=1e-10)
-    if not (res.success and np.sum(res.fun ** 2) <= _TREND_EXPLAINS * np.sum(misfit(x0) ** 2)
-            and _definite(res.x[:3]) and abs(res.x[3]) < 0.2):
+    x = _levenberg_marquardt(misfit, x0, _definite if _definite(l) else None, iterations=20)
+    r0, r = misfit(x0)[0], misfit(x)[0]
+    if not (float(r @ r) <= _TREND_EXPLAINS * float(r0 @ r0) and _definite(x[:3]) and abs(x[3]) < 0.2):
         return l, np.ones(F)
-    return res.x[:3], 1.0 + res.x[3] * t
+    return x[:3], 1.0 + x[3] * t
 
 
 def _planar_residual(G, l):
@@ -172,25 +171,35 @@ def _refine_planar(A, l, iterations=50, ftol=1e-8, xtol=1e-8):
     """
     a, b = A[:, 0], A[:, 1]
     G = np.concatenate([_sym2_rows(a, a), _sym2_rows(a, b), _sym2_rows(b, b)])
-    r, J = _planar_residual(G, l)
-    cost = float(r @ r)
-    mu = 1e-6
     # L = B B^T is positive semi-definite: from a definite start, steps stay definite (with
     # an indefinite L a negative direction lets lambda_max = 1 hold for a degenerate shape).
-    keep_definite = _definite(l)
+    keep = _definite if _definite(l) else None
+    return _levenberg_marquardt(lambda x: _planar_residual(G, x), l, keep, iterations, ftol, xtol)
+
+
+def _levenberg_marquardt(residual, x, keep=None, iterations=50, ftol=1e-8, xtol=1e-8):
+    """x minimising |r(x)|^2, residual(x) -> (r, J); keep(x[:3]): only steps it accepts.
+
+    Written here: a few unknowns with closed-form Jacobians, where a loop of 2 x 2 .. 4 x 4
+    solves costs microseconds and scipy's least_squares about a millisecond per call, on a
+    path that runs for every planar object on every frame.
+    """
+    r, J = residual(x)
+    cost = float(r @ r)
+    mu = 1e-6
     for _ in range(iterations):
         H, g = J.T @ J, J.T @ r
         try:
             step = -np.linalg.solve(H + mu * np.diag(H.diagonal()), g)
         except np.linalg.LinAlgError:
             break
-        l_new = l + step
-        r_new, J_new = _planar_residual(G, l_new)
+        x_new = x + step
+        r_new, J_new = residual(x_new)
         cost_new = float(r_new @ r_new)
-        if np.isfinite(cost_new) and cost_new <= cost and (not keep_definite or _definite(l_new)):
+        if np.isfinite(cost_new) and cost_new <= cost and (keep is None or keep(x_new[:3])):
             done = (cost - cost_new <= ftol * cost
-                    or np.linalg.norm(step) <= xtol * (xtol + np.linalg.norm(l_new)))
-            l, r, J, cost = l_new, r_new, J_new, cost_new
+                    or np.linalg.norm(step) <= xtol * (xtol + np.linalg.norm(x_new)))
+            x, r, J, cost = x_new, r_new, J_new, cost_new
             mu = max(mu * 0.1, 1e-12)
             if done:
                 break
@@ -198,7 +207,7 @@ def _refine_planar(A, l, iterations=50, ftol=1e-8, xtol=1e-8):
             mu *= 10.0
             if mu > 1e8:
                 break
-    return l
+    return x
 
 
 # Smallest eigenvalue ratio of L = B B^T accepted for a plane: the metric shape at most
