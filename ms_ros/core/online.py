@@ -159,8 +159,8 @@ def _best_merge(W, labels, k, d=3):
             merged = np.where(labels == b, a, labels)
             merged = _refined(W, np.where(merged > b, merged - 1, merged), k - 1, d)
             D = subspace.affine_subspace_distances(W, merged, k - 1, d)
-            ok = np.flatnonzero(merged >= 0)
-            rss = float(D[merged[ok], ok].mean()) if ok.size else np.inf
+            n = int(np.count_nonzero(merged >= 0))
+            rss = subspace.total_distance(D, merged) / n if n else np.inf
             if np.isfinite(rss) and (best is None or rss < best[1]):
                 best = (merged, rss, D)
     if best is None:
@@ -1053,8 +1053,8 @@ class OnlineSegmenter:
                     except (ValueError, ArithmeticError, np.linalg.LinAlgError):
                         R_w = None
                     win_stamps = stamps[-span:]
-                    # (A plane is solved orthographically: over a longer span a weak-perspective
-                    # camera's scale changes too much for that.)
+                    # (A plane's longer span only under an orthographic camera: over it a
+                    # weak-perspective camera's scale changes more than one linear trend.)
                     if motion is not None and (motion.degenerate == 'general' or (
                             motion.degenerate == 'planar' and self._pose_camera == 'orthographic')):
                         longer = self._long_window(check.ids[in_obj], need, span, motion.degenerate, R_w)

@@ -102,10 +102,12 @@ def planar_metric_upgrade(M_hat, scale_trend=False):
     AtA = np.einsum('fij,fik->fjk', A, A)
     G = np.column_stack([AtA[:, 0, 0], 2 * AtA[:, 0, 1], AtA[:, 1, 1], -np.linalg.det(A) ** 2])
     l0 = np.linalg.lstsq(G, np.ones(F), rcond=None)[0][:3]
-    l = _refine_planar(A, l0)
+    a, b = A[:, 0], A[:, 1]
+    rows = np.concatenate([_sym2_rows(a, a), _sym2_rows(a, b), _sym2_rows(b, b)])
+    l, cost = _refine_planar(rows, l0)
     scales = np.ones(F)
     if scale_trend:
-        l, scales = _refine_planar_trend(A, l)
+        l, scales = _refine_planar_trend(rows, l, cost)
     w, E = np.linalg.eigh(np.array([[l[0], l[1]], [l[1], l[2]]]))
     B = E * np.sqrt(np.clip(w, 0.0, None))
     return (B, scales) if scale_trend else B
@@ -117,32 +119,29 @@ def planar_metric_upgrade(M_hat, scale_trend=False):
 _TREND_EXPLAINS = 0.1
 
 
-def _refine_planar_trend(A, l):
+def _refine_planar_trend(G, l, cost):
     """(l, scales (F,)): lambda_max(A_f L A_f^T) = s_f^2 with s_f = 1 + alpha t_f, t in [-1, 1].
 
     Weak perspective: a camera moving in depth scales a plane's image by a few tenths of a per
     cent over a window, which the orthographic constraint (s_f = 1) reads as a tilt of several
     degrees (cos 5 deg = 0.996). A scale moves both singular values of A_f alike and a tilt one,
     so one linear trend is told apart from the plane's turn. Kept only when it explains most of
-    the misfit (_TREND_EXPLAINS), L stays definite and the scale changes by under 20 %.
-    Levenberg-Marquardt on the 4 unknowns (_levenberg_marquardt).
+    the misfit (_TREND_EXPLAINS; cost: the orthographic one at l), L stays definite and the scale
+    changes by under 20 %. G: the constraint rows of _planar_residual.
     """
-    F = A.shape[0]
+    F = G.shape[0] // 3
     if F < 5:
         return l, np.ones(F)
     t = np.linspace(-1.0, 1.0, F)
-    a, b = A[:, 0], A[:, 1]
-    G = np.concatenate([_sym2_rows(a, a), _sym2_rows(a, b), _sym2_rows(b, b)])
 
     def misfit(x):
         r, J = _planar_residual(G, x[:3])
         s = 1.0 + x[3] * t
         return r + 1.0 - s * s, np.column_stack([J, -2.0 * s * t])
 
-    x0 = np.append(l, 0.0)
-    x = _levenberg_marquardt(misfit, x0, _definite if _definite(l) else None, iterations=20)
-    r0, r = misfit(x0)[0], misfit(x)[0]
-    if not (float(r @ r) <= _TREND_EXPLAINS * float(r0 @ r0) and _definite(x[:3]) and abs(x[3]) < 0.2):
+    x, trend_cost = _levenberg_marquardt(misfit, np.append(l, 0.0), _definite if _definite(l) else None,
+                                         iterations=20)
+    if not (trend_cost <= _TREND_EXPLAINS * cost and _definite(x[:3]) and abs(x[3]) < 0.2):
         return l, np.ones(F)
     return x[:3], 1.0 + x[3] * t
 
@@ -163,14 +162,13 @@ def _planar_residual(G, l):
     return 0.5 * (p + r) + disc - 1.0, J
 
 
-def _refine_planar(A, l, iterations=50, ftol=1e-8, xtol=1e-8):
-    """Levenberg-Marquardt on lambda_max(A_f L A_f^T) = 1 with the analytic Jacobian.
+def _refine_planar(G, l, iterations=50, ftol=1e-8, xtol=1e-8):
+    """(l, cost): Levenberg-Marquardt on lambda_max(A_f L A_f^T) = 1 with the analytic Jacobian.
 
     Three unknowns: a small loop on closed forms is several times cheaper than
     scipy.optimize.least_squares with its numerical Jacobian, and reaches the same minimum.
+    G: the constraint rows of _planar_residual.
     """
-    a, b = A[:, 0], A[:, 1]
-    G = np.concatenate([_sym2_rows(a, a), _sym2_rows(a, b), _sym2_rows(b, b)])
     # L = B B^T is positive semi-definite: from a definite start, steps stay definite (with
     # an indefinite L a negative direction lets lambda_max = 1 hold for a degenerate shape).
     keep = _definite if _definite(l) else None
@@ -178,7 +176,7 @@ def _refine_planar(A, l, iterations=50, ftol=1e-8, xtol=1e-8):
 
 
 def _levenberg_marquardt(residual, x, keep=None, iterations=50, ftol=1e-8, xtol=1e-8):
-    """x minimising |r(x)|^2, residual(x) -> (r, J); keep(x[:3]): only steps it accepts.
+    """(x, |r(x)|^2) minimising |r|^2, residual(x) -> (r, J); keep(x[:3]): only steps it accepts.
 
     Written here: a few unknowns with closed-form Jacobians, where a loop of 2 x 2 .. 4 x 4
     solves costs microseconds and scipy's least_squares about a millisecond per call, on a
@@ -207,7 +205,7 @@ def _levenberg_marquardt(residual, x, keep=None, iterations=50, ftol=1e-8, xtol=
             mu *= 10.0
             if mu > 1e8:
                 break
-    return x
+    return x, cost
 
 
 # Smallest eigenvalue ratio of L = B B^T accepted for a plane: the metric shape at most
