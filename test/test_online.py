@@ -614,3 +614,64 @@ def test_an_object_split_in_two_by_the_warm_start_competes_merged_for_one_object
     assert misclassification(warm[3][0], truth) == 0.0
     assert warm[3][1] <= Fit.residuals_[4]
     np.testing.assert_array_equal(warm[4][0], cold[4][0])
+
+
+def test_a_poor_cut_for_k_objects_is_replaced_by_two_of_k_plus_one_merged(monkeypatch):
+    # Two bodies whose motions are nearly dependent (a static background and a slowly turning
+    # box) can stay joined in the spectral cut for k objects, which splits another body
+    # instead and so fits hardly better than k - 1, while the cut for k + 1 separates them.
+    # Two of the k + 1 groups merged then stand for k objects (moving-camera feature bag seed
+    # 9: 5.6 -> 1.2 % wrong; three-bodies seed 6: 12.1 -> 4.5 %). A cut that gains its share
+    # is left alone.
+    from ms_ros.core import online, subspace
+    from ms_ros.core.online import _order_candidates
+    rng = np.random.default_rng(5)
+    F = 12
+    bodies = []
+    for _ in range(3):
+        S = rng.uniform(-50, 50, (3, 40))
+        R = Rotation.from_rotvec(np.outer(np.linspace(0, 1, F), rng.normal(size=3) * 0.4)).as_matrix()
+        X = np.einsum('fij,jp->fpi', R[:, :2], S) + rng.uniform(100, 500, 2)
+        bodies.append(X + rng.normal(scale=0.3, size=X.shape))
+    X = np.concatenate(bodies, axis=1)
+    W = np.concatenate([X[..., 0], X[..., 1]], axis=0)
+    truth = np.repeat([0, 1, 2], 40)
+    joined = np.where(truth == 2, 1, truth)                          # bodies 1 and 2 together
+    poor = np.where(np.arange(120) < 20, 2, joined)                  # ...and body 0 in two
+    split = np.where(np.arange(120) < 20, 3, truth)                  # all apart, body 0 in two
+
+    def rss(labels, k):
+        D = subspace.affine_subspace_distances(W, labels, k, 3)
+        return float(D[labels, np.arange(labels.size)].mean())
+
+    real_refined, real_merge, merging = online._refined, online._best_merge, []
+
+    def refined(W, labels, k, d=3):
+        return real_refined(W, labels, k, d) if merging else labels
+
+    def best_merge(*args):
+        merging.append(True)
+        try:
+            return real_merge(*args)
+        finally:
+            merging.pop()
+    monkeypatch.setattr(online, '_refined', refined)
+    monkeypatch.setattr(online, '_best_merge', best_merge)
+
+    class Fit:
+        candidates_ = {2: (0.6, joined), 3: (0.5, poor), 4: (0.6, split)}
+        residuals_ = {2: rss(joined, 2), 3: rss(poor, 3), 4: rss(split, 4)}
+    assert Fit.residuals_[2] - Fit.residuals_[3] < 0.1 * (Fit.residuals_[3] - Fit.residuals_[4])
+    orders = _order_candidates(Fit, W, None, 3)
+    assert misclassification(poor, truth) > 0.3
+    assert misclassification(orders[3][0], truth) <= 0.01
+    assert orders[3][1] < Fit.residuals_[3]
+    np.testing.assert_array_equal(orders[4][0], split)
+    np.testing.assert_array_equal(orders[2][0], joined)
+
+    class GoodCut:
+        candidates_ = {2: (0.6, joined), 3: (0.5, truth), 4: (0.6, split)}
+        residuals_ = {2: rss(joined, 2), 3: rss(truth, 3), 4: rss(split, 4)}
+    kept = _order_candidates(GoodCut, W, None, 3)
+    np.testing.assert_array_equal(kept[3][0], truth)
+    assert merging == []

@@ -88,6 +88,11 @@ def _refined(W, labels, k, d=3):
     return ksubspaces.refine_if_better(W, labels, k, d=min(d, W.shape[0] - 1))
 
 
+# A k-object cut that lowers the fit by less than this share of what k + 1 objects lower it
+# further is taken for a poor spectral cut (_order_candidates).
+_POOR_CUT = 0.1
+
+
 def _warm_objects(warm):
     """Number of objects in a warm start's labels (0 without one)."""
     init = None if not warm else warm.get('init_labels')
@@ -127,6 +132,17 @@ def _order_candidates(seg, W, sigma=None, d=3, warm_k=0):
         merged = _best_merge(W, labs[k], k, d)
         if merged is not None and merged[1] <= min(resid[k], resid[k - 1]):
             labs[k - 1], resid[k - 1], sils[k - 1] = merged
+    if complete:
+        for k in sorted(labs):
+            if (k - 1 in labs and k + 1 in labs
+                    and resid[k - 1] - resid[k] < _POOR_CUT * (resid[k] - resid[k + 1])):
+                # The spectral cut for k objects fits hardly better than k - 1 (it split the
+                # wrong group: two bodies whose motions are nearly dependent, a static
+                # background and a slowly turning box, stay joined), while k + 1 gains much
+                # more (it separates them): two of those k + 1 groups merged then stand for k.
+                merged = _best_merge(W, labs[k + 1], k + 1, d)
+                if merged is not None and merged[1] < resid[k]:
+                    labs[k], resid[k], sils[k] = merged
     out = {}
     for k in sorted(labs):
         labels = labs[k]
