@@ -1,0 +1,78 @@
+"""Scene check over many seeds in seconds: feature tracks straight into OnlineSegmenter.
+
+    .venv/bin/python bench/offline_scenes.py [--seeds 1 2 3 4 5 6 7 8 9 11] [--scenes NAME ...]
+
+The acceptance run (bench/acceptance.py) replays bags in real time through the nodes, and its
+numbers move by a few runs out of 32 from one run to the next with the machine's load. This
+one feeds each scene's synthetic feature tracks (ms-synth --features, the same generator) to
+the segmenter in line (fits in line, no DDS, no clock), so the same code gives the same
+numbers, and many seeds take minutes: the check to run before and after a change. Judged on
+the acceptance targets; writes bench/offline_scenes.json.
+"""
+import argparse
+import json
+import pathlib
+
+import numpy as np
+import threadpoolctl
+
+from ms_ros.core.online import OnlineSegmenter
+from ms_ros.core.replay_scoring import ReplayFrame, score_replay
+from ms_ros.synth.bags import FeatureTracks
+from ms_ros.synth.scenes import SCENES, build_scene
+
+TARGETS = {'misclassification': 0.03, 'switches_per_100': 1.0, 'pose_deg': 3.0}
+FRAME_NS = 33_333_333
+
+
+def run_scene(name, seed, frames=90):
+    """Scores of one scene and seed (score_replay), with the camera model judged on."""
+    scene = build_scene(name, seed=seed)
+    tracks = FeatureTracks(scene, np.random.default_rng([scene.seed, 0xFEA7]))
+    camera = {'pinhole': 'perspective'}.get(scene.camera.model, scene.camera.model)
+    seg = OnlineSegmenter(background='off', camera_model=camera)
+    out = []
+    for k in range(frames):
+        ids, uv, sigma, labels = tracks.step(k)
+        res = seg.process(np.asarray(ids, np.int64), uv[:, 0], uv[:, 1], sigma, stamp=(k + 1) * FRAME_NS)
+        if res is None:
+            continue
+        truth = dict(zip(np.asarray(ids).tolist(), np.asarray(labels).tolist()))
+        out.append(ReplayFrame((k + 1) * FRAME_NS, res.labels, np.array([truth[i] for i in res.ids.tolist()]),
+                               dict(zip(res.object_ids.tolist(), res.rotations)), scene.poses(k)[0]))
+    return score_replay(out), camera
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--seeds', type=int, nargs='+', default=[1, 2, 3, 4, 5, 6, 7, 8, 9, 11])
+    ap.add_argument('--scenes', nargs='+', default=list(SCENES), choices=list(SCENES))
+    ap.add_argument('--out', default=str(pathlib.Path(__file__).with_name('offline_scenes.json')))
+    args = ap.parse_args(argv)
+    threadpoolctl.threadpool_limits(1)
+    rows = []
+    for name in args.scenes:
+        for seed in args.seeds:
+            s, camera = run_scene(name, seed)
+            per_object = [o['median'] for o in s['pose_error_deg']['per_object']]
+            pose = max(per_object) if per_object else None
+            row = {'scene': name, 'seed': seed, 'camera': camera, 'misclassification': s['misclassification'],
+                   'switches_per_100': 100.0 * s['id_switches'] / max(s['frames_scored'], 1),
+                   'pose_deg': pose, 'pose_deg_per_object': per_object}
+            # Poses are judged on affine cameras only, as in bench/acceptance.py.
+            row['pass'] = (row['misclassification'] is not None
+                           and row['misclassification'] <= TARGETS['misclassification']
+                           and row['switches_per_100'] <= TARGETS['switches_per_100']
+                           and (camera == 'perspective' or (pose is not None and pose <= TARGETS['pose_deg'])))
+            rows.append(row)
+            poses = '/'.join(f'{p:.1f}' for p in per_object)
+            print(f'{name:20s} seed {seed:3d}  mis {100 * row["misclassification"]:6.2f} %  switches/100 '
+                  f'{row["switches_per_100"]:5.2f}  pose per object {poses:>16s} deg  '
+                  f'{"pass" if row["pass"] else "FAIL"}', flush=True)
+    passed = sum(r['pass'] for r in rows)
+    print(f'{passed}/{len(rows)} pass')
+    pathlib.Path(args.out).write_text(json.dumps({'targets': TARGETS, 'rows': rows}, indent=1))
+
+
+if __name__ == '__main__':
+    main()
