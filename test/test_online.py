@@ -675,3 +675,50 @@ def test_a_poor_cut_for_k_objects_is_replaced_by_two_of_k_plus_one_merged(monkey
     kept = _order_candidates(GoodCut, W, None, 3)
     np.testing.assert_array_equal(kept[3][0], truth)
     assert merging == []
+
+
+def test_a_strong_gain_adds_an_object_despite_the_silhouette_of_three_groups():
+    # Three groups have a lower silhouette than two as a rule, and the silhouette check (a
+    # drop of order_silhouette_drop) held the first model of three-bodies seed 6 at two
+    # objects for four frames (a gain of 30 against the first model's bar of 4.5). A gain four
+    # times the bar now adds the object whatever the silhouette; a moderate one still needs it.
+    from ms_ros.core.online import _group_residuals
+    from ms_ros.core import subspace
+    rng = np.random.default_rng(4)
+    T, n = 12, 40
+    bodies = []
+    for _ in range(3):
+        S = rng.uniform(-50, 50, (3, n))
+        R = Rotation.from_rotvec(np.outer(np.arange(T), rng.normal(size=3) * 0.01)).as_matrix()
+        bodies.append(np.einsum('fij,jp->fpi', R[:, :2], S) + rng.uniform(100, 500, 2)
+                      + np.outer(np.arange(T), rng.normal(size=2))[:, None, :])
+    X = np.concatenate(bodies, axis=1) + rng.normal(scale=0.3, size=(T, 3 * n, 2))
+    W = np.concatenate([X[..., 0], X[..., 1]], axis=0)
+    N = 3 * n
+    truth = np.repeat([0, 1, 2], n)
+    labellings = {1: np.zeros(N, np.int64), 2: np.minimum(truth, 1), 3: truth}
+
+    def orders(sil3, rss3=None):
+        out = {}
+        for k, lab in labellings.items():
+            D = subspace.affine_subspace_distances(W, lab, k, 3)
+            rss = float(D[lab, np.arange(N)].mean())
+            out[k] = (lab, rss, {1: 0.0, 2: 0.86, 3: sil3}[k], _group_residuals(W, lab, k), None)
+        if rss3 is not None:
+            out[3] = (out[3][0], rss3, out[3][2], out[3][3], None)
+        return out
+
+    seg = OnlineSegmenter()                    # the first model: bar = 1.5 order_gain
+    strong = orders(0.58)
+    k, _, gains, raw, _ = seg._window_order(strong, N, T)
+    assert raw[2] >= 4 * 1.5 * seg.order_gain and k == 3
+    k_sil_ok = seg._window_order(orders(0.80), N, T)[0]
+    assert k_sil_ok == 3
+    # A moderate gain (twice the bar) with the silhouette drop is still refused.
+    # raw = N (rss_2 - rss_3) / (4 floor), the floor being the best fit's rss (here rss_3).
+    g = 2 * 1.5 * seg.order_gain
+    rss3 = strong[2][1] * N / (N + 4.0 * g)
+    assert rss3 > 2 * T * seg.order_noise_floor ** 2
+    k, _, gains, raw, _ = seg._window_order(orders(0.58, rss3), N, T)
+    assert abs(raw[2] - 2 * 1.5 * seg.order_gain) < 1e-6 and gains[2] == 0.0 and k == 2
+    assert seg._window_order(orders(0.80, rss3), N, T)[0] == 3

@@ -89,8 +89,9 @@ def _refined(W, labels, k, d=3):
 
 
 # A k-object cut that lowers the fit by less than this share of what k + 1 objects lower it
-# further is taken for a poor spectral cut (_order_candidates).
-_POOR_CUT = 0.1
+# further is taken for a poor spectral cut (_order_candidates): 0.1 and 0.25 mended fewer
+# windows, and the merge replaces a cut only when it fits better.
+_POOR_CUT = 0.5
 
 
 def _warm_objects(warm):
@@ -664,8 +665,9 @@ class OnlineSegmenter:
         Going from k to k+1 objects must lower the total squared distance to the subspaces by
         more than `order_gain` times what one more affine subspace (4 x 2T parameters) fitted
         to noise alone would, the noise taken from the best fit, and leave no group smaller
-        than an object (mean + 3 directions) or a much worse silhouette. The tau rule of the
-        batch segmenter compares mean residuals only, which noise dominates in short windows.
+        than an object (mean + 3 directions) or, unless it gains four times that, a much
+        worse silhouette. The tau rule of the batch segmenter compares mean residuals only,
+        which noise dominates in short windows.
         """
         # The noise of the best fit, but not below order_noise_floor pixels: splitting a body
         # lowers the affine model's own error too, which dominates with sub-pixel tracks.
@@ -676,17 +678,22 @@ class OnlineSegmenter:
         raw = {}                               # the same without the size and silhouette checks
         checked = {}                           # raw, 0 where the split looks like model mismatch
         settled = self._order is not None and self._frames > self._order_since + self.order_persistence
+        # The first model has no history to confirm it: it asks for more evidence.
+        bar = self.order_gain * (1.5 if self._order is None else 1.0)
         for k in sorted(orders):
             if k + 1 not in orders:
                 continue
             labels, rss, sil, groups = orders[k + 1][:4]
             sizes = np.bincount(labels[labels >= 0], minlength=k + 1)
-            valid = sizes.min() >= min_group and sil >= orders[k][2] - self.order_silhouette_drop
+            raw[k] = N * (orders[k][1] - rss) / (4.0 * max(floor, 1e-12))
+            # Three groups have a lower silhouette than two as a rule: the silhouette guards
+            # moderate gains only, not a strong one (four times the bar).
+            sil_ok = sil >= orders[k][2] - self.order_silhouette_drop or raw[k] >= 4.0 * bar
+            valid = sizes.min() >= min_group and sil_ok
             if groups is not None:
                 # A rigid object fits its own subspace at the noise level; a group of broken
                 # tracks (occlusion edges, drifting corners) does not, however much it gains.
                 valid = valid and groups.max() <= self.order_coherence * floor
-            raw[k] = N * (orders[k][1] - rss) / (4.0 * max(floor, 1e-12))
             checked[k] = raw[k]
             if self._mismatch_split(orders[k], orders[k + 1], raw[k] * 4.0 * max(floor, 1e-12), floor):
                 # Model mismatch rather than an object: it neither adds nor keeps one once the
@@ -695,8 +702,6 @@ class OnlineSegmenter:
                 valid = valid and not settled
             gains[k] = raw[k] if valid else 0.0
         k, strong = min([o for o in orders if o >= 2] or [1]), False
-        # The first model has no history to confirm it: it asks for more evidence.
-        bar = self.order_gain * (1.5 if self._order is None else 1.0)
         while gains.get(k, 0.0) >= bar:
             strong = gains[k] >= 4.0 * self.order_gain
             k += 1
