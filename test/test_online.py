@@ -560,44 +560,34 @@ def test_an_object_back_from_almost_hidden_gets_its_id_back():
     assert max(out.object_ids.max() for out, _ in results) == 2
 
 
-def test_an_object_split_in_two_by_the_warm_start_competes_merged_for_one_object_fewer(monkeypatch):
-    # The warm start narrows sim's rank scan to its own rank per object; the spectral cut for
-    # one object fewer can then be poor, and an object split in two by a first short window
-    # stays split, its split judged against that poor cut. When two of the warm start's groups
-    # merged (and refined) fit at least as well as all of them, that labelling competes for one
-    # object fewer. (Moving-camera feature bag seed 5 at 30 Hz: 8.4-8.9 % wrong -> 2.9 %.)
-    # K-subspaces would mend this toy poor cut by itself: refinement of the fit's own
-    # candidates is held off to stand for cuts of real windows that it does not mend.
-    from ms_ros.core import online, subspace
-    from ms_ros.core.online import _order_candidates
-    rng = np.random.default_rng(3)
-    F = 12
+def _three_turning_bodies(seed, F=12, n=40):
+    """(W (2F, 3n), truth) of three bodies turning 0.4 rad about random axes, 0.3 px noise."""
+    rng = np.random.default_rng(seed)
     bodies = []
     for _ in range(3):
-        S = rng.uniform(-50, 50, (3, 40))
+        S = rng.uniform(-50, 50, (3, n))
         R = Rotation.from_rotvec(np.outer(np.linspace(0, 1, F), rng.normal(size=3) * 0.4)).as_matrix()
         X = np.einsum('fij,jp->fpi', R[:, :2], S) + rng.uniform(100, 500, 2)
         bodies.append(X + rng.normal(scale=0.3, size=X.shape))
     X = np.concatenate(bodies, axis=1)
-    W = np.concatenate([X[..., 0], X[..., 1]], axis=0)
-    truth = np.repeat([0, 1, 2], 40)
-    split = np.where(np.arange(120) < 20, 3, truth)                # body 0 in two halves...
-    split[80:85] = 3                                               # ...one with 5 of body 2
-    poor = np.where(truth == 2, 1, 0)                              # bodies 1 and 2 together,
-    poor = np.where(np.arange(120) < 20, 2, poor)                  # body 0 in two
+    return np.concatenate([X[..., 0], X[..., 1]], axis=0), np.repeat([0, 1, 2], n)
 
-    def rss(labels, k):
-        D = subspace.affine_subspace_distances(W, labels, k, 3)
-        return float(D[labels, np.arange(labels.size)].mean())
 
-    class Fit:
-        candidates_ = {3: (0.5, poor), 4: (0.6, split)}
-        residuals_ = {3: rss(poor, 3), 4: rss(split, 4)}
+def _mean_subspace_distance(W, labels, k, d=3):
+    """Mean squared distance of W's columns to their own group's affine d-subspace."""
+    from ms_ros.core import subspace
+    D = subspace.affine_subspace_distances(W, labels, k, d)
+    return float(D[labels, np.arange(labels.size)].mean())
 
+
+def _hold_off_fit_refinement(monkeypatch):
+    """K-subspaces would mend toy poor cuts by itself: only a merge's own refinement runs, so
+    that the fit's candidates stay as the fit gave them (standing for cuts of real windows that
+    it does not mend). Returns the stack of merges in progress (empty between calls)."""
+    from ms_ros.core import online
     real_refined, real_merge, merging = online._refined, online._best_merge, []
 
     def refined(W, labels, k, d=3):
-        # Only the merge's own refinement runs: the fit's candidates stay as the fit gave them.
         return real_refined(W, labels, k, d) if merging else labels
 
     def best_merge(*args):
@@ -608,6 +598,27 @@ def test_an_object_split_in_two_by_the_warm_start_competes_merged_for_one_object
             merging.pop()
     monkeypatch.setattr(online, '_refined', refined)
     monkeypatch.setattr(online, '_best_merge', best_merge)
+    return merging
+
+
+def test_an_object_split_in_two_by_the_warm_start_competes_merged_for_one_object_fewer(monkeypatch):
+    # The warm start narrows sim's rank scan to its own rank per object; the spectral cut for
+    # one object fewer can then be poor, and an object split in two by a first short window
+    # stays split, its split judged against that poor cut. When two of the warm start's groups
+    # merged (and refined) fit at least as well as all of them, that labelling competes for one
+    # object fewer. (Moving-camera feature bag seed 5 at 30 Hz: 8.4-8.9 % wrong -> 2.9 %.)
+    from ms_ros.core.online import _order_candidates
+    W, truth = _three_turning_bodies(3)
+    split = np.where(np.arange(120) < 20, 3, truth)                # body 0 in two halves...
+    split[80:85] = 3                                               # ...one with 5 of body 2
+    poor = np.where(truth == 2, 1, 0)                              # bodies 1 and 2 together,
+    poor = np.where(np.arange(120) < 20, 2, poor)                  # body 0 in two
+
+    class Fit:
+        candidates_ = {3: (0.5, poor), 4: (0.6, split)}
+        residuals_ = {k: _mean_subspace_distance(W, lab, k) for k, (_, lab) in candidates_.items()}
+
+    _hold_off_fit_refinement(monkeypatch)
     cold = _order_candidates(Fit, W, None, 3)
     assert misclassification(cold[3][0], truth) > 0.1                 # the poor cut stays
     warm = _order_candidates(Fit, W, None, 3, warm_k=4)
@@ -623,44 +634,17 @@ def test_a_poor_cut_for_k_objects_is_replaced_by_two_of_k_plus_one_merged(monkey
     # Two of the k + 1 groups merged then stand for k objects (moving-camera feature bag seed
     # 9: 5.6 -> 1.2 % wrong; three-bodies seed 6: 12.1 -> 4.5 %). A cut that gains its share
     # is left alone.
-    from ms_ros.core import online, subspace
     from ms_ros.core.online import _order_candidates
-    rng = np.random.default_rng(5)
-    F = 12
-    bodies = []
-    for _ in range(3):
-        S = rng.uniform(-50, 50, (3, 40))
-        R = Rotation.from_rotvec(np.outer(np.linspace(0, 1, F), rng.normal(size=3) * 0.4)).as_matrix()
-        X = np.einsum('fij,jp->fpi', R[:, :2], S) + rng.uniform(100, 500, 2)
-        bodies.append(X + rng.normal(scale=0.3, size=X.shape))
-    X = np.concatenate(bodies, axis=1)
-    W = np.concatenate([X[..., 0], X[..., 1]], axis=0)
-    truth = np.repeat([0, 1, 2], 40)
+    W, truth = _three_turning_bodies(5)
     joined = np.where(truth == 2, 1, truth)                          # bodies 1 and 2 together
     poor = np.where(np.arange(120) < 20, 2, joined)                  # ...and body 0 in two
     split = np.where(np.arange(120) < 20, 3, truth)                  # all apart, body 0 in two
 
-    def rss(labels, k):
-        D = subspace.affine_subspace_distances(W, labels, k, 3)
-        return float(D[labels, np.arange(labels.size)].mean())
-
-    real_refined, real_merge, merging = online._refined, online._best_merge, []
-
-    def refined(W, labels, k, d=3):
-        return real_refined(W, labels, k, d) if merging else labels
-
-    def best_merge(*args):
-        merging.append(True)
-        try:
-            return real_merge(*args)
-        finally:
-            merging.pop()
-    monkeypatch.setattr(online, '_refined', refined)
-    monkeypatch.setattr(online, '_best_merge', best_merge)
+    merging = _hold_off_fit_refinement(monkeypatch)
 
     class Fit:
         candidates_ = {2: (0.6, joined), 3: (0.5, poor), 4: (0.6, split)}
-        residuals_ = {2: rss(joined, 2), 3: rss(poor, 3), 4: rss(split, 4)}
+        residuals_ = {k: _mean_subspace_distance(W, lab, k) for k, (_, lab) in candidates_.items()}
     assert Fit.residuals_[2] - Fit.residuals_[3] < 0.1 * (Fit.residuals_[3] - Fit.residuals_[4])
     orders = _order_candidates(Fit, W, None, 3)
     assert misclassification(poor, truth) > 0.3
@@ -671,7 +655,7 @@ def test_a_poor_cut_for_k_objects_is_replaced_by_two_of_k_plus_one_merged(monkey
 
     class GoodCut:
         candidates_ = {2: (0.6, joined), 3: (0.5, truth), 4: (0.6, split)}
-        residuals_ = {2: rss(joined, 2), 3: rss(truth, 3), 4: rss(split, 4)}
+        residuals_ = {k: _mean_subspace_distance(W, lab, k) for k, (_, lab) in candidates_.items()}
     kept = _order_candidates(GoodCut, W, None, 3)
     np.testing.assert_array_equal(kept[3][0], truth)
     assert merging == []
@@ -683,7 +667,6 @@ def test_a_strong_gain_adds_an_object_despite_the_silhouette_of_three_groups():
     # objects for four frames (a gain of 30 against the first model's bar of 4.5). A gain four
     # times the bar now adds the object whatever the silhouette; a moderate one still needs it.
     from ms_ros.core.online import _group_residuals
-    from ms_ros.core import subspace
     rng = np.random.default_rng(4)
     T, n = 12, 40
     bodies = []
@@ -701,8 +684,7 @@ def test_a_strong_gain_adds_an_object_despite_the_silhouette_of_three_groups():
     def orders(sil3, rss3=None):
         out = {}
         for k, lab in labellings.items():
-            D = subspace.affine_subspace_distances(W, lab, k, 3)
-            rss = float(D[lab, np.arange(N)].mean())
+            rss = _mean_subspace_distance(W, lab, k)
             out[k] = (lab, rss, {1: 0.0, 2: 0.86, 3: sil3}[k], _group_residuals(W, lab, k), None)
         if rss3 is not None:
             out[3] = (out[3][0], rss3, out[3][2], out[3][3], None)

@@ -124,13 +124,22 @@ def _order_candidates(seg, W, sigma=None, d=3, warm_k=0):
         if k in rss and labels.shape == (N,) and np.isfinite(cand[0]):
             labs[int(k)] = _refined(W, labels, int(k), d)
             resid[int(k)], sils[int(k)] = float(rss[k]), float(cand[0])
+    merges = {}
+
+    def merged_for(k):
+        # Two of the k + 1 groups merged, standing for k objects (each merge computed once:
+        # labs[k + 1] is not replaced before both rules below have asked for it).
+        if k not in merges:
+            merges[k] = _best_merge(W, labs[k + 1], k + 1, d)
+        return merges[k]
+
     k = int(warm_k)
     if complete and k - 1 >= 2 and k in labs and k - 1 in labs:
         # A warm start narrows the rank scan to its own rank per object, where the spectral cut
         # for one object fewer can be poor, and an object split in two by a first short window
         # then stays split: the split is judged against that poor cut. When two of the k
         # objects merged (and refined) fit at least as well as all k, the k-th explains nothing.
-        merged = _best_merge(W, labs[k], k, d)
+        merged = merged_for(k - 1)
         if merged is not None and merged[1] <= min(resid[k], resid[k - 1]):
             labs[k - 1], resid[k - 1], sils[k - 1] = merged
     if complete:
@@ -141,7 +150,7 @@ def _order_candidates(seg, W, sigma=None, d=3, warm_k=0):
                 # wrong group: two bodies whose motions are nearly dependent, a static
                 # background and a slowly turning box, stay joined), while k + 1 gains much
                 # more (it separates them): two of those k + 1 groups merged then stand for k.
-                merged = _best_merge(W, labs[k + 1], k + 1, d)
+                merged = merged_for(k)
                 if merged is not None and merged[1] < resid[k]:
                     labs[k], resid[k], sils[k] = merged
     out = {}

@@ -7,8 +7,8 @@ transparent clouds of Costeira-Kanade section 6.1) its image neighbours say noth
 object either. Measured on the transparent image bags: 50-56 % of new corners lie within 2 px
 of where a track lost in the last 3 frames would be, and 96-97 % of those lie on the lost
 track's object (occlusion bags: 12-14 % and 73-83 %, hence a prior, not a verdict). Dots
-that cross stay lost for a few frames: remembered for 6 frames within 6 px, the transparent
-image bags. young features went from 56-66 % to 19-23 % wrong.
+that cross stay lost for a few frames: with lost tracks remembered for 6 frames and a 6 px
+radius, young features of the transparent image bags went from 56-66 % to 19-23 % wrong.
 
 LostTrackMemory keeps, for `frames` frames, the last position, image velocity and label of each
 lost track, and gives each new feature within `radius` px of a lost track's predicted position
