@@ -1,6 +1,7 @@
 """Scene check over many seeds in seconds: feature tracks straight into OnlineSegmenter.
 
     .venv/bin/python bench/offline_scenes.py [--seeds 1 2 3 4 5 6 7 8 9 11] [--scenes NAME ...]
+                                             [--param NAME=VALUE ...]
 
 The acceptance run (bench/acceptance.py) replays bags in real time through the nodes, and its
 numbers move by a few runs out of 32 from one run to the next with the machine's load. This
@@ -15,6 +16,7 @@ import pathlib
 
 import numpy as np
 import threadpoolctl
+import yaml
 
 from ms_ros.core.online import OnlineSegmenter
 from ms_ros.core.replay_scoring import ReplayFrame, score_replay
@@ -25,12 +27,13 @@ TARGETS = {'misclassification': 0.03, 'switches_per_100': 1.0, 'pose_deg': 3.0}
 FRAME_NS = 33_333_333
 
 
-def run_scene(name, seed, frames=90):
-    """Scores of one scene and seed (score_replay), with the camera model judged on."""
+def run_scene(name, seed, frames=90, params=None):
+    """Scores of one scene and seed (score_replay), with the camera model judged on; params:
+    OnlineSegmenter keyword arguments."""
     scene = build_scene(name, seed=seed)
     tracks = FeatureTracks(scene, np.random.default_rng([scene.seed, 0xFEA7]))
     camera = {'pinhole': 'perspective'}.get(scene.camera.model, scene.camera.model)
-    seg = OnlineSegmenter(background='off', camera_model=camera)
+    seg = OnlineSegmenter(background='off', camera_model=camera, **(params or {}))
     out = []
     for k in range(frames):
         ids, uv, sigma, labels = tracks.step(k)
@@ -48,12 +51,20 @@ def main(argv=None):
     ap.add_argument('--seeds', type=int, nargs='+', default=[1, 2, 3, 4, 5, 6, 7, 8, 9, 11])
     ap.add_argument('--scenes', nargs='+', default=list(SCENES), choices=list(SCENES))
     ap.add_argument('--out', default=str(pathlib.Path(__file__).with_name('offline_scenes.json')))
+    ap.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
+                    help='an OnlineSegmenter argument for an A/B run (VALUE read as YAML), repeatable')
     args = ap.parse_args(argv)
+    params = {}
+    for item in args.param:
+        key, sep, value = item.partition('=')
+        if not sep:
+            ap.error(f'--param wants NAME=VALUE, got {item!r}')
+        params[key] = yaml.safe_load(value)
     threadpoolctl.threadpool_limits(1)
     rows = []
     for name in args.scenes:
         for seed in args.seeds:
-            s, camera = run_scene(name, seed)
+            s, camera = run_scene(name, seed, params=params)
             per_object = [o['median'] for o in s['pose_error_deg']['per_object']]
             pose = max(per_object) if per_object else None
             row = {'scene': name, 'seed': seed, 'camera': camera, 'misclassification': s['misclassification'],
@@ -71,7 +82,7 @@ def main(argv=None):
                   f'{"pass" if row["pass"] else "FAIL"}', flush=True)
     passed = sum(r['pass'] for r in rows)
     print(f'{passed}/{len(rows)} pass')
-    pathlib.Path(args.out).write_text(json.dumps({'targets': TARGETS, 'rows': rows}, indent=1))
+    pathlib.Path(args.out).write_text(json.dumps({'targets': TARGETS, 'params': params, 'rows': rows}, indent=1))
 
 
 if __name__ == '__main__':

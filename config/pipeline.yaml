@@ -42,6 +42,7 @@ segmentation_node:
     order_split_gate: 3.0                 # model order: split gain a group needs to be compared
     compute_poses: true
     pose_history: 60                     # frames of tracks the poses may be fitted over
+    pose_accel_std: 0.0                  # rad/s^2 the pose filter allows (try 1.0), 0 = off
     camera_model: weak-perspective   # or orthographic (affine), or perspective for close-ups
     background_fit: process
 tracker_node:

@@ -26,8 +26,10 @@ from ms_ros.core.association import ObjectAssociator
 from ms_ros.core.fit_process import FitProcess
 from ms_ros.core.reacquisition import LostTrackMemory
 from ms_ros.core.pose_tracking import (CAMERA_MODELS, RotationChains, extend_shape, frame_projection,
+                                      model_information, window_information,
                                       newest_pose, shape_model, window_motion, window_sigma)
 from ms_ros.core.registry import make_segmenter
+from ms_ros.core.rotation_filter import RotationFilter
 from ms_ros.core.replay_scoring import relative_rotation_error_deg
 from ms_ros.core.window import SlidingWindow, run_lengths
 
@@ -330,7 +332,7 @@ class OnlineSegmenter:
                  camera_model='weak-perspective', warm_start=True, order_gain=3.0,
                  order_persistence=5, order_min_fraction=0.03, order_silhouette_drop=0.25,
                  order_coherence=2.0, order_noise_floor=0.3, order_split_ratio=3.0, order_split_gate=3.0,
-                 pose_history=60):
+                 pose_history=60, pose_accel_std=0.0):
         if int(min_frames) < 2 or int(min_frames) > int(F):
             raise ValueError(f'min_frames must lie in [2, F={F}], got {min_frames}')
         if int(min_track_frames) < 2 or int(min_track_frames) > int(F):
@@ -369,7 +371,16 @@ class OnlineSegmenter:
         # 4-D affine subspaces (sim's d) and posed as weak perspective, the nearest affine model.
         self._pose_camera = 'weak-perspective' if camera_model == 'perspective' else camera_model
         # Published rotations per object id, to chain each window's gauge onto the last ones.
-        self.pose_chains = RotationChains(history=self.F)
+        # pose_accel_std > 0: each published rotation passes through a constant-angular-velocity
+        # filter weighing the frame's information by direction (rotation_filter), allowing that
+        # angular acceleration (rad/s^2). Off by default: it helps slow bodies seen in part
+        # (offline check 62 against 60 of 80 at 1.0) but lags agile ones, and a plane's window
+        # fit carries no per-axis information (README, poses).
+        if not float(pose_accel_std) >= 0:
+            raise ValueError(f'pose_accel_std must be >= 0 (0 = off), got {pose_accel_std}')
+        self.pose_chains = RotationChains(
+            history=self.F,
+            smoother=RotationFilter(accel_std=pose_accel_std) if float(pose_accel_std) > 0 else None)
         # Per-frame poses from each object's cached shape (pose_tracking.newest_pose). The window
         # factorization of an object runs when its model is pose_refit_every frames old (one such
         # object per frame, the oldest first: objects take turns), or has lost its features or
@@ -952,6 +963,12 @@ class OnlineSegmenter:
             return inc
         return None
 
+    def _record_pose(self, obj, stamp, inc, model, check, in_obj):
+        """Publish the rotation newest_pose found from model (inc), with its information."""
+        info = (model_information(model, inc[0], check.ids[in_obj], inc[2], self._pose_camera)
+                if self.pose_chains.smoother is not None else None)
+        return self.pose_chains.record(obj, stamp, inc[0], info)
+
     def _extend_model(self, model, check, in_obj, R):
         """Record this frame's projection in a kept model and add the object's newer tracks to its
         shape (extend_shape): features born on the part still in view while the rest is hidden
@@ -1060,7 +1077,7 @@ class OnlineSegmenter:
                 inc = self._pose_from_model(model, check, in_obj, int(obj))
                 if inc is not None:
                     translations[k] = inc[1]
-                    rotations[k] = self.pose_chains.record(int(obj), int(stamps[-1]), inc[0])
+                    rotations[k] = self._record_pose(int(obj), int(stamps[-1]), inc, model, check, in_obj)
                     continue
             self._pose_models.pop(int(obj), None)
             runs = np.sort(cur_run[in_obj])[::-1]
@@ -1110,12 +1127,14 @@ class OnlineSegmenter:
                     model.kept, model.age = True, 0
                     self._pose_models[int(obj)] = model
                     translations[k] = inc[1]
-                    rotations[k] = self.pose_chains.record(int(obj), int(stamps[-1]), inc[0])
+                    rotations[k] = self._record_pose(int(obj), int(stamps[-1]), inc, model, check, in_obj)
                     continue
             # A window longer than the chain's history holds its oldest published frame well
             # inside: relative to it, the window's own rotations are the best estimate there is.
             anchor = 'oldest' if win_stamps.size > self.pose_chains.history else None
-            rotations[k] = self.pose_chains.update(int(obj), win_stamps, R_w, anchor)
+            info = (window_information(motion, self._pose_camera, sigma)
+                    if R_w is not None and self.pose_chains.smoother is not None else None)
+            rotations[k] = self.pose_chains.update(int(obj), win_stamps, R_w, anchor, info)
             if R_w is not None:
                 model = shape_model(member_ids, motion, rotations[k],
                                     self.pose_chains.last_window, sigma)

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ms_ros.core.rotation_filter import rotation_information
 from ms_ros.core.shape_motion import (_MIRROR, _nearest_rotation, _register, _solve,
                                      recover_shape_and_motion)
 
@@ -110,11 +111,14 @@ class RotationChains:
     last `history` stamps of each object.
     """
 
-    def __init__(self, history=30, anchor='all'):
+    def __init__(self, history=30, anchor='all', smoother=None):
         if anchor not in ANCHORS:
             raise ValueError(f'anchor must be one of {ANCHORS}, got {anchor!r}')
         self.history = int(history)
         self.anchor = anchor
+        # A RotationFilter (rotation_filter) the measured rotations pass through before they
+        # are published; None publishes them as measured.
+        self.smoother = smoother
         self._chains = {}            # object id -> {stamp: R (3, 3)}, insertion = time order
         # Of the last update(): (window rotation at the newest frame under the chosen depth
         # mirror, whether that mirror was D), for carrying the window's shape into the chain gauge.
@@ -122,6 +126,8 @@ class RotationChains:
 
     def reset(self):
         self._chains.clear()
+        if self.smoother is not None:
+            self.smoother.reset()
 
     def __contains__(self, obj):
         return int(obj) in self._chains
@@ -133,11 +139,13 @@ class RotationChains:
             return np.zeros(0, np.int64), np.zeros((0, 3, 3))
         return np.fromiter(chain, np.int64, len(chain)), np.stack(list(chain.values()))
 
-    def update(self, obj, stamps, R_w, anchor=None):
+    def update(self, obj, stamps, R_w, anchor=None, information=None):
         """Rotation of obj at stamps[-1] in the object's chained gauge; R_w None = undetermined.
 
         An undetermined window (a translating object, a line) holds the last published rotation:
         over a window the rank test calls translational, the object did not turn.
+        information: of the newest frame's rotation R_w[-1] in camera axes, for the smoother
+        (rotation_information; under the depth mirror it reads D I D).
         """
         obj = int(obj)
         stamps = np.asarray(stamps, np.int64)
@@ -166,10 +174,16 @@ class RotationChains:
                         best = (cost, newest_R @ G, mirror, newest_R)
                 R = _nearest_rotation(best[1][None])[0]
                 self.last_window = (best[3], best[2])
-        return self.record(obj, newest, R)
+                if best[2] and information is not None:
+                    information = _MIRROR @ information @ _MIRROR
+        return self.record(obj, newest, R, information if R_w is not None else None)
 
-    def record(self, obj, stamp, R):
-        """Publish R for obj at stamp as it is (already in the chain's gauge); returns R."""
+    def record(self, obj, stamp, R, information=None):
+        """Publish R for obj at stamp (already in the chain's gauge), through the smoother if
+        there is one (information: of R in camera axes, None = its default); returns what was
+        published."""
+        if self.smoother is not None:
+            R = self.smoother.step(obj, stamp, R, information)
         chain = self._chains.setdefault(int(obj), {})
         chain[int(stamp)] = R
         while len(chain) > self.history:
@@ -180,6 +194,8 @@ class RotationChains:
         """Forget objects whose newest published stamp is older than oldest_stamp."""
         for obj in [o for o, c in self._chains.items() if not c or next(reversed(c)) < oldest_stamp]:
             del self._chains[obj]
+            if self.smoother is not None:
+                self.smoother.forget(obj)
 
 
 @dataclass
@@ -262,6 +278,35 @@ def newest_pose(model, ids, u, v, camera='weak-perspective', min_points=6, prior
     depth = 1.0 if camera == 'orthographic' else 1.0 / s
     model.scale = float(s)
     return R, np.array([x_bar[0], x_bar[1], depth]), rms, int(im.size)
+
+
+def model_information(model, R, ids, rms, camera='weak-perspective'):
+    """Information (3, 3) of a frame's rotation R posed from model over its points with `ids` in view.
+
+    Per point the std is the larger of the tracker's and the pose's rms (the shape has errors
+    of its own); see rotation_filter.rotation_information.
+    """
+    found, pos = _in_model(model, ids)
+    if found.sum() < 3 or model.scale is None:
+        return None
+    points = np.asarray(R, float) @ model.shape[:, pos[found]]
+    return rotation_information(points, model.scale, max(model.sigma, float(rms)),
+                                fixed_scale=camera == 'orthographic')
+
+
+def window_information(motion, camera='weak-perspective', sigma=SIGMA_FLOOR):
+    """Information (3, 3) of a window fit's newest rotation from its shape (rotation_information),
+    None for a plane: its rotations come from the metric constraints over the window's frames
+    (section 8), not from its shape in one frame, which does not see its tilt."""
+    if motion is None or motion.scales is None or motion.degenerate != 'general':
+        return None
+    shape = motion.shape[:, np.isfinite(motion.shape).all(axis=0)]
+    if shape.shape[1] < 3:
+        return None
+    points = np.asarray(motion.rotations[-1], float) @ shape
+    return rotation_information(points, float(motion.scales[-1]),
+                                max(float(np.median(sigma)), float(motion.residual)),
+                                fixed_scale=camera == 'orthographic')
 
 
 def _in_model(model, ids):

@@ -96,6 +96,9 @@ PARAMS = (
     Param('compute_poses', True, 'estimate per-object rotation and translation'),
     Param('pose_history', 60, 'frames of tracks kept for the poses: objects are fitted over the longest span '
           'half their tracks cover (at most this), <= window_frames = the window only', range=(0, 10000)),
+    Param('pose_accel_std', 0.0, 'rad/s^2: angular acceleration the pose filter allows (each rotation is '
+          'weighed by what its frame tells about each axis against the motion so far), 0 = off',
+          range=(0.0, 1000.0)),
     Param('camera_model', 'weak-perspective', 'camera model: orthographic or weak-perspective (affine), or '
           'perspective (close-ups: 4-D subspaces per object, poses as weak perspective)',
           choices=('orthographic', 'weak-perspective', 'perspective')),
@@ -109,7 +112,7 @@ PARAMS = (
 # Parameters that rebuild the OnlineSegmenter when changed at runtime.
 _SEGMENTER_KEYS = ('method', 'segmenter_params', 'window_frames', 'run_every', 'min_frames', 'min_track_frames',
                    'coverage', 'n_objects', 'min_assign_frames', 'assign_threshold', 'spatial_neighbours',
-                   'young_confidence', 'reacquire_radius', 'reacquire_frames', 'reacquire_confidence', 'pose_history', 'min_overlap', 'id_memory', 'compute_poses', 'camera_model', 'background_fit',
+                   'young_confidence', 'reacquire_radius', 'reacquire_frames', 'reacquire_confidence', 'pose_history', 'pose_accel_std', 'min_overlap', 'id_memory', 'compute_poses', 'camera_model', 'background_fit',
                    'order_gain', 'order_persistence', 'order_noise_floor', 'order_coherence',
                    'order_split_ratio', 'order_split_gate')
 
@@ -126,6 +129,7 @@ def make_online_segmenter(values):
         young_confidence=values['young_confidence'], reacquire_radius=values['reacquire_radius'],
         reacquire_frames=values['reacquire_frames'],
         reacquire_confidence=values['reacquire_confidence'], pose_history=values['pose_history'],
+        pose_accel_std=values['pose_accel_std'],
         min_overlap=values['min_overlap'], id_memory=values['id_memory'],
         order_gain=values['order_gain'], order_persistence=values['order_persistence'],
         order_noise_floor=values['order_noise_floor'], order_coherence=values['order_coherence'],
