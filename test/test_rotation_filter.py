@@ -111,3 +111,21 @@ def test_a_lasting_turn_the_motion_model_did_not_predict_is_taken_after_three_ou
     err = errors_deg(out, target)
     assert err[20] > 10.0 and err[21] > 10.0       # refused twice ...
     assert err[22:].max() < 0.5                    # ... then started again from the measurement
+
+
+def test_the_node_parameter_and_the_config_files_reach_the_filter():
+    import pathlib
+
+    import yaml
+
+    from ms_ros.nodes.segmentation_node import PARAMS, make_online_segmenter
+    values = {p.name: p.default for p in PARAMS}
+    assert values['pose_accel_std'] == 0.0 and make_online_segmenter(values).pose_chains.smoother is None
+    values['pose_accel_std'] = 2.5
+    assert make_online_segmenter(values).pose_chains.smoother.accel_std == 2.5
+    root = pathlib.Path(__file__).resolve().parents[1] / 'config'
+    for name in ('segmentation_node.yaml', 'pipeline.yaml'):
+        text = yaml.safe_load((root / name).read_text())
+        found = [v['ros__parameters']['pose_accel_std'] for v in text.values()
+                 if 'pose_accel_std' in v.get('ros__parameters', {})]
+        assert found == [0.0], (name, found)
