@@ -18,8 +18,9 @@ R_w(newest): its rotation relative to its pose at the start of its first window.
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from ms_ros.core.rotation_filter import rotation_information
+from ms_ros.core.rotation_filter import rotation_information, rotation_jacobian
 from ms_ros.core.shape_motion import (_MIRROR, _nearest_rotation, _register, _solve,
                                      recover_shape_and_motion)
 
@@ -374,17 +375,11 @@ def _rotation_from_prior(Sc, xc, prior, scale, iterations=6):
     """
     if scale is None or not scale > 0:
         return None, 1.0
-    from scipy.spatial.transform import Rotation   # a slow import, and only hidden objects need it
     R = np.asarray(prior, float)
     for _ in range(iterations):
         P = R @ Sc                                              # (3, n) points in camera axes
         r = (scale * P[:2] - xc.T).T.ravel()                    # (2n,) residual, u then v per point
-        # d(R Sc)/dw for R <- exp([w]x) R is -[P]x; of it the image rows (u, v).
-        J = np.empty((P.shape[1], 2, 3))
-        J[:, 0] = scale * np.column_stack([np.zeros(P.shape[1]), P[2], -P[1]])
-        J[:, 1] = scale * np.column_stack([-P[2], np.zeros(P.shape[1]), P[0]])
-        J = J.reshape(-1, 3)
-        step = np.linalg.lstsq(J, -r, rcond=None)[0]
+        step = np.linalg.lstsq(rotation_jacobian(P, scale), -r, rcond=None)[0]
         R = _nearest_rotation((Rotation.from_rotvec(step).as_matrix() @ R)[None])[0]
         if np.linalg.norm(step) < 1e-9:
             break

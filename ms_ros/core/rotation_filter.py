@@ -32,23 +32,30 @@ def _log(R):
     return Rotation.from_matrix(R).as_rotvec()
 
 
-def rotation_information(points, scale, sigma, fixed_scale=False):
-    """3x3 information (rad^-2) of one frame's rotation from centred points (3, n) in camera axes.
+def rotation_jacobian(points, scale):
+    """(2n, 3) d(image)/dw of points (3, n) in camera axes under R <- Exp(w) R, rows u then v per point.
 
-    The image of point p is s R[:2] X_p + c, so a small turn Exp(w) R moves it by s [w]x P_p
-    (rows u, v); the information is J^T J / sigma^2 over every point, with the unknown
+    The image of point p is s R[:2] X_p + c, so a small turn moves it by s (w x P_p).
+    """
+    P = np.asarray(points, float)
+    zero = np.zeros(P.shape[1])
+    J = np.empty((P.shape[1], 2, 3))
+    J[:, 0] = scale * np.column_stack([zero, P[2], -P[1]])
+    J[:, 1] = scale * np.column_stack([-P[2], zero, P[0]])
+    return J.reshape(-1, 3)
+
+
+def rotation_information(points, scale, sigma, fixed_scale=False):
+    """3x3 information (rad^-2) of one frame's rotation from points (3, n) in camera axes.
+
+    J^T J / sigma^2 of rotation_jacobian over the centred points, with the unknown
     weak-perspective scale s (and the centroid, through the centring) eliminated by the Schur
     complement unless fixed_scale (orthographic camera).
     """
     P = np.asarray(points, float)
     P = P - P.mean(axis=1, keepdims=True)
-    n = P.shape[1]
-    J = np.zeros((n, 2, 4))
-    zero = np.zeros(n)
-    J[:, 0, :3] = scale * np.column_stack([zero, P[2], -P[1]])
-    J[:, 1, :3] = scale * np.column_stack([-P[2], zero, P[0]])
-    J[:, 0, 3], J[:, 1, 3] = P[0], P[1]
-    J = J.reshape(-1, 4)
+    # d(image)/ds = R[:2] X_p = P_p[:2] / s: the scale's column, at the same (u, v) rows.
+    J = np.column_stack([rotation_jacobian(P, scale), P[:2].T.ravel()])
     A = J.T @ J / float(sigma) ** 2
     if fixed_scale or A[3, 3] <= 0:
         return A[:3, :3]
