@@ -24,9 +24,10 @@ from scipy.spatial import cKDTree
 from ms_ros.core import ksubspaces, subspace
 from ms_ros.core.association import ObjectAssociator
 from ms_ros.core.fit_process import FitProcess
+from ms_ros.core.history_fit import affine_shape, history_motion
 from ms_ros.core.reacquisition import LostTrackMemory
-from ms_ros.core.pose_tracking import (CAMERA_MODELS, RotationChains, extend_shape, frame_projection,
-                                      model_information, window_information,
+from ms_ros.core.pose_tracking import (CAMERA_MODELS, SIGMA_FLOOR, RotationChains, depth_information,
+                                      extend_shape, frame_projection, model_information, window_information,
                                       newest_pose, shape_model, window_motion, window_sigma)
 from ms_ros.core.registry import make_segmenter
 from ms_ros.core.rotation_filter import RotationFilter
@@ -292,8 +293,14 @@ _WEAKER_TRACKS = 0.8
 # An object that lost this share of the most features it had in view over the last F frames is
 # being hidden (or is leaving): only then may its cached shape outlast the window fits.
 _HIDING = 0.2
+# A general window fit whose frames fix depths less than this share of what the cached shape's
+# fit did (depth_information) does not replace the shape while it poses the object.
+_WEAKER_DEPTH = 1.0
 # Frames of known pose a new track needs before a kept shape takes its 3-D point.
 _EXTEND_FRAMES = 8
+# A fit over the pose history (_over_history) replaces the window's unless it reprojects worse
+# than this many times the window fit's rms error (plus SIGMA_FLOOR).
+_HISTORY_RESIDUAL = 1.5
 
 
 def _subspace_residuals(W, lengths, columns, fits):
@@ -993,16 +1000,26 @@ class OnlineSegmenter:
                      min_frames=_EXTEND_FRAMES,
                      max_rms=self.pose_residual_factor * model.residual + model.sigma)
 
-    def _weaker_than(self, obj, model, R_w, motion, win_stamps, member_ids):
+    def _weaker_than(self, obj, model, R_w, motion, win_stamps, member_ids, sigma=SIGMA_FLOOR):
         """Whether the object's cached shape should pose it rather than this window fit: the
         object has lost a share _HIDING of the features in view it had at most over the last F
         frames (it is being hidden or leaving the view), and the fit is missing, not general,
         or over much fewer frames or tracks than the fit the shape came from."""
+        if (R_w is not None and motion is not None and motion.degenerate == 'general'
+                and self._depth_info(member_ids, win_stamps, sigma) < _WEAKER_DEPTH * model.depth_info):
+            return True
         if not self._hiding(obj):
             return False
         return (R_w is None or motion is None or motion.degenerate != 'general'
                 or win_stamps.size < _WEAKER_SPAN * model.span
                 or member_ids.size < _WEAKER_TRACKS * model.ids.size)
+
+    def _depth_info(self, member_ids, stamps, sigma):
+        """depth_information of the complete tracks member_ids over those of `stamps` where all are seen."""
+        hist = self._pose_window if self._pose_window is not None else self.window
+        rows = np.isin(hist.stamps, stamps)
+        X = hist.trajectories(member_ids)[rows]
+        return depth_information(X[np.isfinite(X).all(axis=(1, 2))], sigma)
 
     def _hiding(self, obj):
         """Whether obj has lost a share _HIDING of the most features it had in view over the last F frames."""
@@ -1043,12 +1060,41 @@ class OnlineSegmenter:
             return None
         return R_w, t, motion, hist.stamps[-long_span:], obj_ids[keep], sigma
 
+    def _over_history(self, member_ids, span, motion, sigma):
+        """The general fit `motion` of an object's tracks member_ids over the last `span` frames,
+        redone over every frame of the pose history where enough of them are seen
+        (history_fit.history_motion): (R_w, translations, motion, stamps) or None if the
+        history is no longer than the span or the fit over it reprojects worse."""
+        hist = self._pose_window
+        if hist is None or hist.fill <= span:
+            return None
+        X = hist.trajectories(member_ids)
+        complete = np.isfinite(X).all(axis=(1, 2))
+        if complete.sum() < 3 or not complete[-1]:
+            return None
+        try:
+            over = history_motion(X, affine_shape(X[complete]), self._pose_camera,
+                                  sigma=float(np.median(sigma)))
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+            return None
+        if over is None:
+            return None
+        fit, rows = over
+        if rows.size <= span or not fit.residual <= _HISTORY_RESIDUAL * motion.residual + SIGMA_FLOOR:
+            return None
+        t = np.column_stack([fit.translations[:, :2] * fit.scales[:, None], 1.0 / fit.scales])
+        if not (np.all(np.isfinite(fit.rotations)) and np.all(np.isfinite(t))):
+            return None
+        return fit.rotations, t, fit, hist.stamps[rows]
+
     def _poses(self, X, run, cols, labels, object_ids, bases, check):
         """Rotation and translation at the newest frame of every object in labels, ascending id.
 
         Per object: shape and motion (C-K section 2.2) of its tracks over the longest span that
-        half of them (at least _POSE_MEMBERS) cover, chained onto its earlier rotations; between
-        those window fits, the newest frame's motion from the cached shape (eq. 4 for M_f).
+        half of them (at least _POSE_MEMBERS) cover, redone over every frame of the pose history
+        that sees enough of them (_over_history), chained onto its earlier rotations; between
+        those fits, and while they fix depth less than the one it came from, the newest frame's
+        motion from the cached shape (eq. 4 for M_f).
         """
         K = object_ids.size
         rotations = np.tile(np.eye(3), (K, 1, 1))
@@ -1083,6 +1129,7 @@ class OnlineSegmenter:
             runs = np.sort(cur_run[in_obj])[::-1]
             need = max(_POSE_MEMBERS, int(np.ceil(0.5 * runs.size)))
             R_w = motion = member_ids = None
+            sigma = SIGMA_FLOOR
             if runs.size >= need and runs[need - 1] >= min_span:
                 span = int(runs[need - 1])
                 members = cols[in_obj & (cur_run >= span)]
@@ -1111,20 +1158,28 @@ class OnlineSegmenter:
                     translations[k] = win_t[-1]
                     if motion.degenerate == 'general':
                         self._long_general.add(int(obj))
+                if R_w is not None and motion is not None and motion.degenerate == 'general':
+                    over = self._over_history(member_ids, win_stamps.size, motion, sigma)
+                    if over is not None:
+                        R_w, win_t, motion, win_stamps = over
+                        translations[k] = win_t[-1]
                 if R_w is not None and not np.all(np.isfinite(R_w)):
                     R_w = None
                 if not np.all(np.isfinite(translations[k])):
                     translations[k] = [check.u[in_obj].mean(), check.v[in_obj].mean(), 1.0]
             else:
                 win_stamps = stamps[-1:]
-            if model is not None and self._weaker_than(int(obj), model, R_w, motion, win_stamps, member_ids):
-                # Most of the object is hidden (behind another, or leaving the view), and the
-                # tracks left are flat (one face of a box), far fewer or much shorter than the
-                # ones the cached shape came from: that 3-D shape poses them better than the
-                # window fit, a flat one of which an affine camera leaves the tilt open (section 8).
-                inc = self._pose_from_model(model, check, in_obj, int(obj), kept=True)
+            if model is not None and self._weaker_than(int(obj), model, R_w, motion, win_stamps, member_ids, sigma):
+                # The window's tracks fix depth less than the cached shape's did, or most of
+                # the object is hidden (behind another, or leaving the view) and the tracks left
+                # are flat (one face of a box), far fewer or much shorter than the ones the
+                # shape came from: that 3-D shape poses them better than the window fit, a flat
+                # one of which an affine camera leaves the tilt open (section 8). Only a hiding
+                # object's shape is posed from its last rotation and takes in new tracks.
+                hiding = self._hiding(int(obj))
+                inc = self._pose_from_model(model, check, in_obj, int(obj), kept=hiding)
                 if inc is not None:
-                    model.kept, model.age = True, 0
+                    model.kept, model.age = model.kept or hiding, 0
                     self._pose_models[int(obj)] = model
                     translations[k] = inc[1]
                     rotations[k] = self._record_pose(int(obj), int(stamps[-1]), inc, model, check, in_obj)
@@ -1140,6 +1195,7 @@ class OnlineSegmenter:
                                     self.pose_chains.last_window, sigma)
                 if model is not None:
                     model.span = int(win_stamps.size)
+                    model.depth_info = self._depth_info(member_ids, win_stamps, sigma)
                     self._pose_models[int(obj)] = model
                     # Its scale now, for posing a flat set of its points later.
                     self._pose_from_model(model, check, in_obj, int(obj))

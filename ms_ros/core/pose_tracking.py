@@ -32,6 +32,9 @@ SIGMA_FLOOR = 0.1
 # A point whose reprojection error exceeds this many times the median (and 3 sigma) is taken for
 # a mislabelled feature and the object is refitted without it.
 OUTLIER_FACTOR = 4.0
+# Relative change of the weak-perspective scale (the object's depth) allowed per frame when a
+# cached shape poses a frame from the last rotation: a prior, so a flat set of points keeps it.
+SCALE_STEP_STD = 0.01
 
 
 def window_sigma(sigma, floor=SIGMA_FLOOR):
@@ -211,6 +214,8 @@ class ShapeModel:
     scale: float = None      # image scale s of the last frame posed from it (weak perspective)
     kept: bool = False       # kept while its object hides (OnlineSegmenter._weaker_than)
     span: int = 0            # frames of the window fit it came from
+    # How strongly the fit's tracks showed their depth (depth_information of its complete tracks).
+    depth_info: float = 0.0
     # While kept: per posed frame (stamp, A (2, 3), c (2,)), image = A @ shape + c (extend_shape).
     frames: list = field(default_factory=list)
 
@@ -234,6 +239,23 @@ def shape_model(ids, motion, R_pub, last_window, sigma=SIGMA_FLOOR):
     order = np.argsort(ids[keep])
     return ShapeModel(ids[keep][order], (R_pub.T @ R_m @ S)[:, order],
                       float(motion.residual), float(np.median(sigma)))
+
+
+def depth_information(X, sigma=SIGMA_FLOOR):
+    """How strongly complete tracks X (F, P, 2) show their third dimension: s_3(W*)^2 / sigma^2.
+
+    The third singular value of the registered measurements W* (eqs. 12-14) is what fixes the
+    points' depths; it grows with how far the object turns over the frames, the square root
+    of their number and the points' depth spread. Read off the data, not the fit: the metric
+    upgrade of a slow turn trades depth against turn (the bas-relief ambiguity), so a fit's
+    own turn overstates the windows that fix depth worst.
+    """
+    X = np.asarray(X, float)
+    if X.ndim != 3 or X.shape[0] < 2 or X.shape[1] < 4 or not np.isfinite(X).all():
+        return 0.0
+    C = X - X.mean(axis=1, keepdims=True)
+    s = np.linalg.svd(np.concatenate([C[:, :, 0], C[:, :, 1]], axis=0), compute_uv=False)
+    return float(s[2] ** 2) / float(np.median(sigma)) ** 2
 
 
 def newest_pose(model, ids, u, v, camera='weak-perspective', min_points=6, prior=None):
@@ -263,7 +285,9 @@ def newest_pose(model, ids, u, v, camera='weak-perspective', min_points=6, prior
         Sc, xc = Sk - S_bar, xk - x_bar
         R = None
         if prior is not None:
-            R, s = _rotation_from_prior(Sc, xc, prior, 1.0 if camera == 'orthographic' else model.scale)
+            R, s = (_rotation_from_prior(Sc, xc, prior, 1.0) if camera == 'orthographic' else
+                        _rotation_from_prior(Sc, xc, prior, model.scale, scale_std=SCALE_STEP_STD,
+                                             sigma=model.sigma))
         if R is None:
             R, s = _frame_rotation(Sc, xc)
         if R is None:
@@ -362,28 +386,38 @@ def extend_shape(model, A, c, new_ids, tracks, min_frames=8, min_turn=0.03, max_
     return len(add_ids)
 
 
-def _rotation_from_prior(Sc, xc, prior, scale, iterations=6):
+def _rotation_from_prior(Sc, xc, prior, scale, iterations=6, scale_std=None, sigma=SIGMA_FLOOR):
     """(R, scale) of one frame from centred shape Sc (3, n) and image points xc (n, 2), by
-    Gauss-Newton on the rotation from `prior` (the last published one) at a fixed scale.
+    Gauss-Newton on the rotation from `prior` (the last published one), from the last scale.
 
     For a point set that is flat or nearly so (the one face of a box whose other faces are
     hidden) the unconstrained rows M_f = W_f S^+ are fixed only on its plane, and a plane's
     tilt only up to sign (C-K section 8), under weak perspective only with the scale given:
-    with the rows kept orthonormal, the scale held at the last frame's (an object's depth
+    with the rows kept orthonormal, the scale near the last frame's (an object's depth
     changes little per frame) and the start at the last rotation, the solution is the one
-    continuous with it.
+    continuous with it. scale_std: the relative change of scale a frame allows (a prior of
+    that std on it against the points' pixel std sigma), None = the scale held.
     """
     if scale is None or not scale > 0:
         return None, 1.0
     R = np.asarray(prior, float)
+    s0 = s = float(scale)
     for _ in range(iterations):
         P = R @ Sc                                              # (3, n) points in camera axes
-        r = (scale * P[:2] - xc.T).T.ravel()                    # (2n,) residual, u then v per point
-        step = np.linalg.lstsq(rotation_jacobian(P, scale), -r, rcond=None)[0]
-        R = _nearest_rotation((Rotation.from_rotvec(step).as_matrix() @ R)[None])[0]
+        r = (s * P[:2] - xc.T).T.ravel()                        # (2n,) residual, u then v per point
+        J = rotation_jacobian(P, s)
+        if scale_std is not None:
+            # The scale's column d(image)/ds = P[:2], and the prior's row, in pixel units.
+            w = float(sigma) / (float(scale_std) * s0)
+            J = np.vstack([np.column_stack([J, P[:2].T.ravel()]), [0.0, 0.0, 0.0, w]])
+            r = np.append(r, w * (s - s0))
+        step = np.linalg.lstsq(J, -r, rcond=None)[0]
+        R = _nearest_rotation((Rotation.from_rotvec(step[:3]).as_matrix() @ R)[None])[0]
+        if scale_std is not None:
+            s = max(s + float(step[3]), 0.5 * s0)
         if np.linalg.norm(step) < 1e-9:
             break
-    return R, float(scale)
+    return R, s
 
 
 def _frame_rotation(Sc, xc):

@@ -57,19 +57,25 @@ def _constraint_rows(a, b):
                      a[:, 1] * b[:, 2] + a[:, 2] * b[:, 1], a[:, 2] * b[:, 2]], axis=1)
 
 
-def metric_upgrade(M_hat, camera='orthographic'):
+def metric_upgrade(M_hat, camera='orthographic', weights=None):
     """A with M = M_hat A satisfying the rotation constraints in least squares (eqs. 10-11).
 
     L = A A^T is solved linearly; A follows from the eigen-decomposition of L with negative
     eigenvalues clipped to zero. Weak perspective (scaled orthography) replaces the unit
-    norms by equal norms per frame and fixes the mean squared scale to 1.
+    norms by equal norms per frame and fixes the mean squared scale to 1. weights (F,): of
+    each frame's constraints (how well its rows are known), None = all alike.
     """
     F = M_hat.shape[0] // 2
     a, b = M_hat[:F], M_hat[F:]
+    if weights is not None:
+        # Each frame's constraints are quadratic in its rows: weigh them by scaling the rows.
+        w = np.sqrt(np.sqrt(np.asarray(weights, float)))[:, None]
+        a, b = a * w, b * w
     gaa, gbb, gab = _constraint_rows(a, a), _constraint_rows(b, b), _constraint_rows(a, b)
     if camera == 'orthographic':
         G = np.vstack([gaa, gbb, gab])
-        rhs = np.concatenate([np.ones(2 * F), np.zeros(F)])
+        unit = np.ones(F) if weights is None else np.sqrt(np.asarray(weights, float))
+        rhs = np.concatenate([unit, unit, np.zeros(F)])
     elif camera == 'weak-perspective':
         # The scale equation is one row against 2F: weight it like F rows.
         norm = np.sqrt(F) * (gaa + gbb).sum(axis=0) / (2 * F)

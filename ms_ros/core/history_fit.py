@@ -1,0 +1,149 @@
+"""An object's shape and motion over the whole pose history, its tracks partly missing.
+
+A window's factorization (Costeira & Kanade 1998, section 2.2) sees the object turn only as
+far as it turns over the window. The metric upgrade (eqs. 10-11) fixes the depth of the shape
+from that turn alone, and for a slow body (a few degrees a window) it comes out compressed or
+flat: the affine camera's bas-relief ambiguity between depth and turn, which noise resolves
+towards too little depth. The tracks of the window reach back further than the window (they
+began earlier; the pose history holds their past), only not all of them over the same frames.
+
+history_motion takes the window's affine shape (eq. 6, the points' 3-D positions up to an
+affine map), and over every frame of the history where enough of its points are seen:
+  1. the frame's affine projection rows M_f = W_f S^+ over the points seen there (eq. 4 solved
+     for M on one frame, with its own centroid, eq. 12, over those points);
+  2. one metric upgrade (eqs. 10-11) over all those frames' rows, which see the object turn
+     as far as the history does;
+  3. each point again by least squares over every frame it is seen in, given the metric rows
+     (eq. 4 solved for one column of S);
+and 1-3 again from the new shape (alternating least squares, started from the window's fit).
+Written by hand: no library factorises with missing data and an affine camera's metric
+constraints.
+"""
+import numpy as np
+
+from ms_ros.core.shape_motion import ObjectMotion, _rotations_from_rows, metric_upgrade
+
+# Points of the shape a history frame needs in view for its projection rows.
+MIN_POINTS = 6
+# Rounds of (rows, upgrade, points).
+ROUNDS = 3
+# A point reprojecting this many times the median error (and 3 sigma) is dropped, as in
+# pose_tracking.
+OUTLIER_FACTOR = 4.0
+
+
+def _frame_rows(X, seen, S, min_points):
+    """(rows M (F, 2, 3), offsets c (F, 2), usable (F,)): x_fp ~ M_f S_p + c_f over the points seen."""
+    F = X.shape[0]
+    w = seen.astype(float)                                           # (F, P)
+    n = w.sum(axis=1)
+    ok = n >= min_points
+    nz = np.maximum(n, 1.0)[:, None]
+    Sbar = (w @ S.T) / nz                                            # (F, 3) centroid of the points seen
+    x0 = np.where(seen[..., None], X, 0.0)
+    xbar = x0.sum(axis=1) / nz                                       # (F, 2)
+    Sc = S.T[None] - Sbar[:, None]                                   # (F, P, 3)
+    G = np.einsum('fp,fpi,fpj->fij', w, Sc, Sc)                      # (F, 3, 3)
+    B = np.einsum('fp,fpi,fpk->fki', w, Sc, x0 - xbar[:, None])      # (F, 2, 3)
+    tr = np.trace(G, axis1=1, axis2=2)
+    # A flat set of points leaves a frame's rows undetermined off its plane (section 8).
+    ok &= np.linalg.det(G) > 1e-6 * np.maximum(tr, 1e-300) ** 3
+    M = np.zeros((F, 2, 3))
+    if ok.any():
+        M[ok] = np.linalg.solve(G[ok], np.swapaxes(B[ok], 1, 2)).swapaxes(1, 2)
+    c = xbar - np.einsum('fki,fi->fk', M, Sbar)
+    # How well each frame's rows are fixed: its worst direction's information (a frame that
+    # sees only a thin part of the shape knows its rows off that part poorly).
+    info = np.where(ok, np.linalg.eigvalsh(G)[:, 0], 0.0)
+    return M, c, ok, info
+
+
+def _points(X, seen, M, c, S_old):
+    """Each point's least-squares position from the rows of the frames it is seen in (S_old where too few)."""
+    w = seen.astype(float)
+    G = np.einsum('fp,fki,fkj->pij', w, M, M)                        # (P, 3, 3)
+    b = np.einsum('fp,fki,fpk->pi', w, M, np.where(seen[..., None], X - c[:, None], 0.0))
+    ev = np.linalg.eigvalsh(G)
+    ok = ev[:, 0] > 1e-9 * np.maximum(ev[:, -1], 1e-300)
+    S = S_old.copy()
+    if ok.any():
+        S[:, ok] = np.linalg.solve(G[ok], b[ok][..., None])[..., 0].T
+    return S
+
+
+def history_motion(X, S_affine, camera='weak-perspective', min_points=MIN_POINTS, rounds=ROUNDS,
+                   sigma=0.1, outliers=True):
+    """(ObjectMotion over the usable frames, their indices into X) or None.
+
+    X (F, P, 2): the points' image positions over the history, NaN where not seen, oldest
+    first; the newest frame must see min_points of them. S_affine (3, P): their shape up to
+    an affine map (a window's factorization). The motion's rotations are in the gauge R = I
+    at its oldest usable frame, the depth mirror the one with positive skew of depth as in
+    recover_shape_and_motion; translations hold the image centroid over the scale and the
+    relative depth 1 / s_f (as window_motion publishes them). outliers: one refit without the
+    points that reproject worse than OUTLIER_FACTOR times the median (and 3 sigma, pixels);
+    their shape columns are NaN.
+    """
+    X = np.asarray(X, float)
+    seen = np.isfinite(X).all(axis=2)
+    S = np.asarray(S_affine, float)
+    if not seen[-1].sum() >= min_points:
+        return None
+    for _ in range(rounds):
+        M, c, ok, info = _frame_rows(X, seen, S, min_points)
+        if not ok[-1] or ok.sum() < 3:
+            return None
+        Mh = np.concatenate([M[ok, 0], M[ok, 1]], axis=0)            # (2F', 3) as eq. 6 stacks them
+        A = metric_upgrade(Mh, camera, weights=info[ok] / info[ok].max())
+        if np.linalg.matrix_rank(A) < 3:
+            return None
+        S = np.linalg.solve(A, S)
+        M = M @ A
+        S = _points(X, seen & ok[:, None], M, c, S)
+    S = S - S.mean(axis=1, keepdims=True)
+    M, c, ok, _ = _frame_rows(X, seen, S, min_points)
+    if not ok[-1] or ok.sum() < 3:
+        return None
+    idx = np.flatnonzero(ok)
+    R, scales = _rotations_from_rows(np.concatenate([M[ok, 0], M[ok, 1]], axis=0))
+    if camera == 'orthographic':
+        scales = np.ones(idx.size)
+    else:
+        # Mean scale 1, the shape carrying the rest, as the window's fit has it.
+        m = scales.mean()
+        scales, S = scales / m, S * m
+    # Gauge R = I at the oldest usable frame: R_f R_0^T (R_0 S) = R_f S.
+    S = R[0] @ S
+    R = R @ R[0].T
+    if np.sum(S[2] ** 3) < 0:                                        # the depth mirror
+        D = np.diag([1.0, 1.0, -1.0])
+        R, S = D @ R @ D, D @ S
+    # The shape in the gauge of the oldest usable frame: R_f S reproduces frame f's image.
+    proj = scales[:, None, None] * np.einsum('fij,jp->fpi', R[:, :2], S) + c[idx, None, :]
+    err = np.where(seen[idx, :, None], proj - X[idx], 0.0)
+    residual = float(np.sqrt(np.sum(err ** 2) / max(2 * seen[idx].sum(), 1)))
+    if outliers:
+        # A point that reprojects far worse than the rest is taken for a mislabelled feature
+        # (as pose_tracking does for a window's fit): the fit is redone without it.
+        n_seen = seen[idx].sum(axis=0)
+        point_rms = np.sqrt(np.sum(err ** 2, axis=(0, 2)) / np.maximum(2 * n_seen, 1))
+        bad = (n_seen > 0) & (point_rms > max(OUTLIER_FACTOR * np.median(point_rms[n_seen > 0]), 3.0 * sigma))
+        if bad.any() and (~bad).sum() >= min_points:
+            X = X.copy()
+            X[:, bad] = np.nan
+            again = history_motion(X, S_affine, camera, min_points, rounds, sigma, outliers=False)
+            if again is not None:
+                again[0].shape[:, bad] = np.nan
+            return again
+    translations = np.column_stack([c[idx] / scales[:, None], 1.0 / scales])
+    return ObjectMotion(rotations=R, translations=translations, shape=S, rank=3, degenerate='general',
+                        scales=scales, residual=residual), idx
+
+
+def affine_shape(X):
+    """(3, P) shape up to an affine map of complete trajectories X (F, P, 2): eqs. 5-6 without the upgrade."""
+    X = np.asarray(X, float)
+    C = X - X.mean(axis=1, keepdims=True)                            # registered, eq. 12
+    Wr = np.concatenate([C[:, :, 0], C[:, :, 1]], axis=0)
+    _, s, Vt = np.linalg.svd(Wr, full_matrices=False)
+    return np.sqrt(s[:3])[:, None] * Vt[:3]

@@ -1,0 +1,93 @@
+"""Shape and motion over the pose history with tracks partly missing (history_fit), and the
+data-side measure of how well a window fixes depth (pose_tracking.depth_information)."""
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ms_ros.core.history_fit import affine_shape, history_motion
+from ms_ros.core.pose_tracking import depth_information
+from ms_ros.core.replay_scoring import rotation_angle_deg
+from ms_ros.core.shape_motion import metric_upgrade, recover_shape_and_motion
+
+D = np.diag([1.0, 1.0, -1.0])
+
+
+def slow_body(seed, F=60, P=80, rate=0.005, noise=0.5):
+    """A body turning `rate` rad a frame (a slow one: 5.7 deg over 20 frames) under weak
+    perspective; its tracks start at random frames, all seen over the last 20."""
+    rng = np.random.default_rng(seed)
+    S = rng.uniform(-1, 1, (3, P)) * 60
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    R = (Rotation.from_rotvec(np.outer(np.arange(F) * rate, axis)).as_matrix()
+         @ Rotation.random(random_state=seed).as_matrix())
+    s = 1 + 0.002 * np.arange(F)
+    X = (s[:, None, None] * np.einsum('fij,jp->fpi', R[:, :2], S) + np.array([320.0, 240.0])
+         + rng.normal(0, noise, (F, P, 2)))
+    start = rng.integers(0, 40, P)
+    X[np.arange(F)[:, None] < start[None]] = np.nan
+    return X, R
+
+
+def relative_error_deg(Ra, Rb, Ta, Tb):
+    """Error of the turn Ra -> Rb against Ta -> Tb, up to the affine camera's depth mirror."""
+    E, T = Rb @ Ra.T, Tb @ Ta.T
+    return min(rotation_angle_deg(E.T @ T), rotation_angle_deg((D @ E @ D).T @ T))
+
+
+def test_the_history_fixes_a_slow_bodys_turn_better_than_its_window():
+    window_err, history_err = [], []
+    for seed in range(6):
+        X, R = slow_body(seed)
+        m = recover_shape_and_motion(X[-20:], camera='weak-perspective', sigma=0.5)
+        fit, rows = history_motion(X, affine_shape(X[-20:]), 'weak-perspective', sigma=0.5)
+        assert rows[-1] == 59 and rows.size >= 55          # the frames that see 6 of its points
+        assert fit.residual < 0.55                          # the noise, 0.5 px
+        at = {f: i for i, f in enumerate(rows)}
+        window_err.append(relative_error_deg(m.rotations[0], m.rotations[-1], R[40], R[59]))
+        history_err.append(relative_error_deg(fit.rotations[at[40]], fit.rotations[at[59]], R[40], R[59]))
+    # Measured: window 0.2-1.9 deg (mean 1.40), history 0.4-1.0 (mean 0.69).
+    assert np.mean(history_err) < 0.7 * np.mean(window_err)
+
+
+def test_a_mislabelled_track_is_left_out_of_the_history_fit():
+    X, R = slow_body(3)
+    # Track 0 jumped onto another body's feature 12 px away at frame 45 (a drift it would take
+    # for depth parallax; a jump no point of a rigid body makes).
+    X[45:, 0] += [9.0, -8.0]
+    fit, _ = history_motion(X, affine_shape(X[-20:]), 'weak-perspective', sigma=0.5)
+    assert np.isnan(fit.shape[:, 0]).all()
+    assert np.isfinite(fit.shape[:, 1:]).all()
+    assert fit.residual < 0.55
+
+
+def test_depth_information_grows_with_the_turn_and_is_read_off_the_tracks():
+    still, _ = slow_body(1, rate=0.0)
+    slow, _ = slow_body(1, rate=0.005)
+    fast, _ = slow_body(1, rate=0.02)
+    d0, d1, d2 = (depth_information(x[-20:], 0.5) for x in (still, slow, fast))
+    assert 3 * d0 < d1 < d2                                   # s_3 is noise alone without a turn
+    assert d2 > 10 * d1                                       # ~ the turn squared (16x)
+    assert depth_information(slow[:, :3], 0.5) == 0.0        # too few tracks to tell
+    assert depth_information(slow, 0.5) == 0.0                # tracks not complete
+
+
+def test_metric_upgrade_weighs_frames_and_equal_weights_change_nothing():
+    X, _ = slow_body(2, rate=0.02)
+    C = X[-20:] - X[-20:].mean(axis=1, keepdims=True)
+    Wr = np.concatenate([C[:, :, 0], C[:, :, 1]], axis=0)
+    U, s, _ = np.linalg.svd(Wr, full_matrices=False)
+    M_hat = U[:, :3] * np.sqrt(s[:3])
+    for camera in ('orthographic', 'weak-perspective'):
+        A = metric_upgrade(M_hat, camera)
+        L, L1 = A @ A.T, (lambda B: B @ B.T)(metric_upgrade(M_hat, camera, weights=np.ones(20)))
+        np.testing.assert_allclose(L1, L, rtol=1e-9, atol=1e-12 * np.abs(L).max())
+    # A frame whose rows are garbage: weighed down, the upgrade stays near the clean one.
+    bad = M_hat.copy()
+    bad[[5, 25]] *= 3.0
+    clean = metric_upgrade(M_hat, 'weak-perspective')
+    w = np.ones(20)
+    w[5] = 1e-6
+    L_clean = clean @ clean.T
+    err_w = np.abs((lambda B: B @ B.T)(metric_upgrade(bad, 'weak-perspective', weights=w)) - L_clean).max()
+    err_u = np.abs((lambda B: B @ B.T)(metric_upgrade(bad, 'weak-perspective')) - L_clean).max()
+    assert err_w < 0.3 * err_u                                # measured 0.18
