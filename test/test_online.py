@@ -26,12 +26,14 @@ class Scene:
 
 
 def make_scene(n_frames=300, seed=0, points=(150, 100, 80), enter=(0, 0, 100), leave=(None, None, 230),
-               churn=0.01, noise=0.5, scale=200.0, flat=(), spread=0.6):
+               churn=0.01, noise=0.5, scale=200.0, flat=(), spread=0.6, turn=(0.01, 0.02), wobble=(0.2, 0.4)):
     """Rigid bodies seen by a scaled-orthographic camera, features dying and being replaced.
 
     Object k exists from frame enter[k] to leave[k]; each frame a fraction `churn` of its
     features dies and as many new ones (new ids) are born on the same body. Bodies in `flat`
-    are planes (local z = 0); bodies start within +-spread of the image centre (scaled).
+    are planes (local z = 0); bodies start within +-spread of the image centre (scaled). Each
+    turns at a rate drawn from `turn` (rad a frame) about one axis plus a wobble of an
+    amplitude drawn from `wobble` (rad) about another.
     """
     rng = np.random.default_rng(seed)
     K = len(points)
@@ -41,8 +43,8 @@ def make_scene(n_frames=300, seed=0, points=(150, 100, 80), enter=(0, 0, 100), l
     # hand-held and moving objects are.
     axes = rng.normal(size=(K, 2, 3))
     axes /= np.linalg.norm(axes, axis=2, keepdims=True)
-    omegas = rng.uniform(0.01, 0.02, K) * rng.choice([-1, 1], K)
-    wobble = rng.uniform(0.2, 0.4, K)
+    omegas = rng.uniform(*turn, K) * rng.choice([-1, 1], K)
+    wobble = rng.uniform(*wobble, K)
     periods = rng.permutation(np.linspace(24.0, 48.0, K))
     phases = rng.uniform(0, 2 * np.pi, K)
     start = rng.uniform(-spread, spread, (K, 3)) * [1, 1, 0]
@@ -422,6 +424,29 @@ def test_a_plane_is_posed_over_the_longer_pose_history():
     assert np.mean([errors[s, 0][0] for s in (1, 2, 3)]) > 3 * np.mean([errors[s, 60][0] for s in (1, 2, 3)])
     # The box (rank 3) is not made worse.
     assert all(errors[s, 60][1] < 0.3 for s in (1, 2, 3)), errors
+
+
+def test_a_slow_body_whose_tracks_come_and_go_is_posed_over_the_whole_pose_history():
+    # A few degrees of turn a window leave the window's depth (and so its turn) to noise; the
+    # tracks began before the window, not all in one frame: over the pose history (60) their
+    # frames fix it (history_fit). Tracks live ~50 frames here (churn 0.02).
+    from ms_ros.core.replay_scoring import pose_error_summary
+    errors = {}
+    for seed in (1, 2, 3):
+        scene = make_scene(n_frames=90, seed=seed, points=(120, 100), enter=(0, 0), leave=(None, None),
+                           noise=0.5, churn=0.02, turn=(0.003, 0.006), wobble=(0.02, 0.05))
+        for history in (True, False):
+            seg = OnlineSegmenter(segmenter_factory=oracle_factory(scene), min_frames=10,
+                                  camera_model='weak-perspective')
+            if not history:
+                seg._over_history = lambda *args: None
+            score = pose_error_summary(pose_frames(run(seg, scene)[0], scene), lag=30)
+            errors[seed, history] = [o['median'] for o in score['per_object']]
+    # Measured: 0.32 / 0.34, 0.29 / 0.29, 0.28 / 0.27 deg over the history; 1.00 / 1.22,
+    # 1.02 / 1.46, 1.19 / 0.74 from the windows alone.
+    assert all(e < 0.6 for s in (1, 2, 3) for e in errors[s, True]), errors
+    assert (np.mean([errors[s, True] for s in (1, 2, 3)])
+            < 0.5 * np.mean([errors[s, False] for s in (1, 2, 3)])), errors
 
 
 def _shrinking(scene, obj, start, frames, last):
