@@ -1003,9 +1003,10 @@ class OnlineSegmenter:
 
     def _weaker_than(self, obj, model, R_w, motion, win_stamps, member_ids, sigma=SIGMA_FLOOR):
         """Whether the object's cached shape should pose it rather than this window fit: the
-        object has lost a share _HIDING of the features in view it had at most over the last F
-        frames (it is being hidden or leaving the view), and the fit is missing, not general,
-        or over much fewer frames or tracks than the fit the shape came from."""
+        fit's tracks show depth less than _WEAKER_DEPTH of the shape's (depth_information), or
+        the object has lost a share _HIDING of the features in view it had at most over the
+        last F frames (it is being hidden or leaving the view) and the fit is missing, not
+        general, or over much fewer frames or tracks than the fit the shape came from."""
         if (R_w is not None and motion is not None and motion.degenerate == 'general'
                 and self._depth_info(member_ids, win_stamps, sigma) < _WEAKER_DEPTH * model.depth_info):
             return True
@@ -1170,7 +1171,8 @@ class OnlineSegmenter:
                     translations[k] = [check.u[in_obj].mean(), check.v[in_obj].mean(), 1.0]
             else:
                 win_stamps = stamps[-1:]
-            if model is not None and self._weaker_than(int(obj), model, R_w, motion, win_stamps, member_ids, sigma):
+            if model is not None and self._weaker_than(int(obj), model, R_w, motion, win_stamps, member_ids,
+                                                       sigma):
                 # The window's tracks fix depth less than the cached shape's did, or most of
                 # the object is hidden (behind another, or leaving the view) and the tracks left
                 # are flat (one face of a box), far fewer or much shorter than the ones the

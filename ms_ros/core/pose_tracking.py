@@ -268,8 +268,9 @@ def newest_pose(model, ids, u, v, camera='weak-perspective', min_points=6, prior
     features the labelling got wrong.
 
     prior: the last published rotation. With it the rotation is solved with orthonormal rows
-    from it at the model's last scale (_rotation_from_prior), which poses a flat or thin set of
-    the model's points too (the one face of a box the rest of which is hidden).
+    from it and from the model's last scale, which may change by SCALE_STEP_STD a frame
+    (_rotation_from_prior): that poses a flat or thin set of the model's points too (the one
+    face of a box the rest of which is hidden).
     """
     found, pos = _in_model(model, ids)
     ic = np.flatnonzero(found)
@@ -285,9 +286,11 @@ def newest_pose(model, ids, u, v, camera='weak-perspective', min_points=6, prior
         Sc, xc = Sk - S_bar, xk - x_bar
         R = None
         if prior is not None:
-            R, s = (_rotation_from_prior(Sc, xc, prior, 1.0) if camera == 'orthographic' else
-                        _rotation_from_prior(Sc, xc, prior, model.scale, scale_std=SCALE_STEP_STD,
-                                             sigma=model.sigma))
+            if camera == 'orthographic':
+                R, s = _rotation_from_prior(Sc, xc, prior, 1.0)
+            else:
+                R, s = _rotation_from_prior(Sc, xc, prior, model.scale, scale_std=SCALE_STEP_STD,
+                                            sigma=model.sigma)
         if R is None:
             R, s = _frame_rotation(Sc, xc)
         if R is None:
