@@ -49,6 +49,20 @@ def test_the_history_fixes_a_slow_bodys_turn_better_than_its_window():
     assert np.mean(history_err) < 0.7 * np.mean(window_err)
 
 
+def test_an_upgrade_gone_flat_in_the_first_round_does_not_end_the_fit():
+    # Seed 2 with 100 tracks: the first round's metric upgrade clips L's weakest eigenvalue
+    # (a flat shape); that round refines the affine shape instead and a later one upgrades.
+    X, R = slow_body(2, P=100)
+    m = recover_shape_and_motion(X[-20:], camera='weak-perspective', sigma=0.5)
+    out = history_motion(X, affine_shape(X[-20:]), 'weak-perspective', sigma=0.5)
+    assert out is not None
+    fit, rows = out
+    at = {f: i for i, f in enumerate(rows)}
+    # Measured: 0.69 deg against the window's 3.95.
+    assert relative_error_deg(fit.rotations[at[40]], fit.rotations[at[59]], R[40], R[59]) < 1.0
+    assert relative_error_deg(m.rotations[0], m.rotations[-1], R[40], R[59]) > 3.0
+
+
 def test_a_mislabelled_track_is_left_out_of_the_history_fit():
     X, R = slow_body(3)
     # Track 0 jumped onto another body's feature 12 px away at frame 45 (a drift it would take

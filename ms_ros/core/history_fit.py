@@ -89,17 +89,23 @@ def history_motion(X, S_affine, camera='weak-perspective', min_points=MIN_POINTS
     S = np.asarray(S_affine, float)
     if not seen[-1].sum() >= min_points:
         return None
+    upgraded = False
     for _ in range(rounds):
         M, c, ok, info = _frame_rows(X, seen, S, min_points)
         if not ok[-1] or ok.sum() < 3:
             return None
         Mh = np.concatenate([M[ok, 0], M[ok, 1]], axis=0)            # (2F', 3) as eq. 6 stacks them
         A = metric_upgrade(Mh, camera, weights=info[ok] / info[ok].max())
-        if np.linalg.matrix_rank(A) < 3:
-            return None
-        S = np.linalg.solve(A, S)
-        M = M @ A
+        # An upgrade gone flat (L's weakest eigenvalue clipped: too slow a turn for these rows)
+        # is skipped: the round then refines the affine shape over all the frames, and a later
+        # round's rows, from that shape, may upgrade.
+        if np.linalg.matrix_rank(A) == 3:
+            S = np.linalg.solve(A, S)
+            M = M @ A
+            upgraded = True
         S = _points(X, seen & ok[:, None], M, c, S)
+    if not upgraded:
+        return None
     S = S - S.mean(axis=1, keepdims=True)
     M, c, ok, _ = _frame_rows(X, seen, S, min_points)
     if not ok[-1] or ok.sum() < 3:

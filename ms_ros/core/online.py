@@ -1001,14 +1001,14 @@ class OnlineSegmenter:
                      min_frames=_EXTEND_FRAMES,
                      max_rms=self.pose_residual_factor * model.residual + model.sigma)
 
-    def _weaker_than(self, obj, model, R_w, motion, win_stamps, member_ids, sigma=SIGMA_FLOOR):
+    def _weaker_than(self, obj, model, R_w, motion, win_stamps, member_ids, depth=0.0):
         """Whether the object's cached shape should pose it rather than this window fit: the
-        fit's tracks show depth less than _WEAKER_DEPTH of the shape's (depth_information), or
+        fit's tracks show depth (`depth`, _depth_info) less than _WEAKER_DEPTH of the shape's, or
         the object has lost a share _HIDING of the features in view it had at most over the
         last F frames (it is being hidden or leaving the view) and the fit is missing, not
         general, or over much fewer frames or tracks than the fit the shape came from."""
         if (R_w is not None and motion is not None and motion.degenerate == 'general'
-                and self._depth_info(member_ids, win_stamps, sigma) < _WEAKER_DEPTH * model.depth_info):
+                and depth < _WEAKER_DEPTH * model.depth_info):
             return True
         if not self._hiding(obj):
             return False
@@ -1171,8 +1171,9 @@ class OnlineSegmenter:
                     translations[k] = [check.u[in_obj].mean(), check.v[in_obj].mean(), 1.0]
             else:
                 win_stamps = stamps[-1:]
-            if model is not None and self._weaker_than(int(obj), model, R_w, motion, win_stamps, member_ids,
-                                                       sigma):
+            general = R_w is not None and motion is not None and motion.degenerate == 'general'
+            depth = self._depth_info(member_ids, win_stamps, sigma) if general else 0.0
+            if model is not None and self._weaker_than(int(obj), model, R_w, motion, win_stamps, member_ids, depth):
                 # The window's tracks fix depth less than the cached shape's did, or most of
                 # the object is hidden (behind another, or leaving the view) and the tracks left
                 # are flat (one face of a box), far fewer or much shorter than the ones the
@@ -1198,7 +1199,7 @@ class OnlineSegmenter:
                                     self.pose_chains.last_window, sigma)
                 if model is not None:
                     model.span = int(win_stamps.size)
-                    model.depth_info = self._depth_info(member_ids, win_stamps, sigma)
+                    model.depth_info = depth
                     self._pose_models[int(obj)] = model
                     # Its scale now, for posing a flat set of its points later.
                     self._pose_from_model(model, check, in_obj, int(obj))
