@@ -21,15 +21,14 @@ constraints.
 """
 import numpy as np
 
-from ms_ros.core.shape_motion import ObjectMotion, _rotations_from_rows, metric_upgrade
+from ms_ros.core.pose_tracking import OUTLIER_FACTOR
+from ms_ros.core.shape_motion import _MIRROR, ObjectMotion, _rotations_from_rows, metric_upgrade
+from ms_ros.core.trajectories import measurement_matrix
 
 # Points of the shape a history frame needs in view for its projection rows.
 MIN_POINTS = 6
 # Rounds of (rows, upgrade, points).
 ROUNDS = 3
-# A point reprojecting this many times the median error (and 3 sigma) is dropped, as in
-# pose_tracking.
-OUTLIER_FACTOR = 4.0
 
 
 def _frame_rows(X, seen, S, min_points):
@@ -122,8 +121,7 @@ def history_motion(X, S_affine, camera='weak-perspective', min_points=MIN_POINTS
     S = R[0] @ S
     R = R @ R[0].T
     if np.sum(S[2] ** 3) < 0:                                        # the depth mirror
-        D = np.diag([1.0, 1.0, -1.0])
-        R, S = D @ R @ D, D @ S
+        R, S = _MIRROR @ R @ _MIRROR, _MIRROR @ S
     # The shape in the gauge of the oldest usable frame: R_f S reproduces frame f's image.
     proj = scales[:, None, None] * np.einsum('fij,jp->fpi', R[:, :2], S) + c[idx, None, :]
     err = np.where(seen[idx, :, None], proj - X[idx], 0.0)
@@ -150,6 +148,5 @@ def affine_shape(X):
     """(3, P) shape up to an affine map of complete trajectories X (F, P, 2): eqs. 5-6 without the upgrade."""
     X = np.asarray(X, float)
     C = X - X.mean(axis=1, keepdims=True)                            # registered, eq. 12
-    Wr = np.concatenate([C[:, :, 0], C[:, :, 1]], axis=0)
-    _, s, Vt = np.linalg.svd(Wr, full_matrices=False)
+    _, s, Vt = np.linalg.svd(measurement_matrix(C), full_matrices=False)
     return np.sqrt(s[:3])[:, None] * Vt[:3]

@@ -28,7 +28,8 @@ from ms_ros.core.history_fit import affine_shape, history_motion
 from ms_ros.core.reacquisition import LostTrackMemory
 from ms_ros.core.pose_tracking import (CAMERA_MODELS, SIGMA_FLOOR, RotationChains, depth_information,
                                       extend_shape, frame_projection, model_information, window_information,
-                                      newest_pose, shape_model, window_motion, window_sigma)
+                                      newest_pose, published_translations, shape_model, window_motion,
+                                      window_sigma)
 from ms_ros.core.registry import make_segmenter
 from ms_ros.core.rotation_filter import RotationFilter
 from ms_ros.core.replay_scoring import relative_rotation_error_deg
@@ -1001,7 +1002,7 @@ class OnlineSegmenter:
                      min_frames=_EXTEND_FRAMES,
                      max_rms=self.pose_residual_factor * model.residual + model.sigma)
 
-    def _weaker_than(self, obj, model, R_w, motion, win_stamps, member_ids, depth=0.0):
+    def _weaker_than(self, obj, model, R_w, motion, win_stamps, member_ids, depth):
         """Whether the object's cached shape should pose it rather than this window fit: the
         fit's tracks show depth (`depth`, _depth_info) less than _WEAKER_DEPTH of the shape's, or
         the object has lost a share _HIDING of the features in view it had at most over the
@@ -1084,7 +1085,7 @@ class OnlineSegmenter:
         fit, rows = over
         if rows.size <= span or not fit.residual <= _HISTORY_RESIDUAL * motion.residual + SIGMA_FLOOR:
             return None
-        t = np.column_stack([fit.translations[:, :2] * fit.scales[:, None], 1.0 / fit.scales])
+        t = published_translations(fit)
         if not (np.all(np.isfinite(fit.rotations)) and np.all(np.isfinite(t))):
             return None
         return fit.rotations, t, fit, hist.stamps[rows]

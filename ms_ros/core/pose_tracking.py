@@ -23,6 +23,7 @@ from scipy.spatial.transform import Rotation
 from ms_ros.core.rotation_filter import rotation_information, rotation_jacobian
 from ms_ros.core.shape_motion import (_MIRROR, _nearest_rotation, _register, _solve,
                                      recover_shape_and_motion)
+from ms_ros.core.trajectories import measurement_matrix
 
 CAMERA_MODELS = ('orthographic', 'weak-perspective')
 ANCHORS = ('oldest', 'all', 'decay')
@@ -99,13 +100,18 @@ def window_motion(X_obj, camera='weak-perspective', sigma=1.0, return_motion=Fal
     n_complete = int(np.isfinite(X).all(axis=(0, 2)).sum())
     determined = X.shape[0] >= 3 and n_complete >= 4 and motion.degenerate in ('general', 'planar')
     rotations = np.asarray(motion.rotations, float) if determined else None
-    # Published position: the image centroid (u, v) and the depth relative to the window's
-    # mean depth, 1 / s_f (1 under orthography), the only depth an affine camera tells.
-    scales = np.asarray(motion.scales, float)
-    translations = np.column_stack([motion.translations[:, :2] * scales[:, None], 1.0 / scales])
+    translations = published_translations(motion)
     if return_motion:
         return rotations, translations, motion
     return rotations, translations
+
+
+def published_translations(motion):
+    """(F, 3) published positions of an ObjectMotion: the image centroid (u, v) and the depth
+    relative to the fit's mean depth, 1 / s_f (1 under orthography), the only depth an affine
+    camera tells."""
+    scales = np.asarray(motion.scales, float)
+    return np.column_stack([motion.translations[:, :2] * scales[:, None], 1.0 / scales])
 
 
 class RotationChains:
@@ -254,7 +260,7 @@ def depth_information(X, sigma=SIGMA_FLOOR):
     if X.ndim != 3 or X.shape[0] < 2 or X.shape[1] < 4 or not np.isfinite(X).all():
         return 0.0
     C = X - X.mean(axis=1, keepdims=True)
-    s = np.linalg.svd(np.concatenate([C[:, :, 0], C[:, :, 1]], axis=0), compute_uv=False)
+    s = np.linalg.svd(measurement_matrix(C), compute_uv=False)
     return float(s[2] ** 2) / float(np.median(sigma)) ** 2
 
 

@@ -27,6 +27,7 @@ import numpy as np
 import scipy.linalg
 
 from ms_ros.core.rank import noise_energy, rank_from_singular_values
+from ms_ros.core.trajectories import measurement_matrix
 
 _MIRROR = np.diag([1.0, 1.0, -1.0])
 # A registered rank 3 whose third singular value is below this fraction of the second is taken
@@ -335,7 +336,7 @@ def _rotations_from_rows(M):
 def _shape_from_motion(R, scales, C):
     """Least-squares 3-D points given the projection rows s_f [i_f; j_f] (eq. 4 with M known)."""
     M = np.concatenate([scales[:, None] * R[:, 0], scales[:, None] * R[:, 1]], axis=0)
-    Wr = np.concatenate([C[:, :, 0], C[:, :, 1]], axis=0)
+    Wr = measurement_matrix(C)
     # Normal equations: M is 2F x 3 with near-orthogonal columns, so they are well conditioned
     # and far cheaper than lstsq's SVD over the n right-hand sides.
     # A tiny ridge keeps it solvable when every frame shows the same view (no depth
@@ -414,7 +415,7 @@ def _register(X_obj, sigma=1.0, T=1.0):
         noise = noise_energy(sig, F, n) * (n - 1) / n
         motion = C - C.mean(axis=0)
         if np.sum(motion ** 2) > T * noise:
-            Wr = np.concatenate([C[:, :, 0], C[:, :, 1]], axis=0)    # W* (2F x n)
+            Wr = measurement_matrix(C)                               # W* (2F x n)
             reg.s, reg.U = _svd_by_gram(Wr, top=3)
             reg.rank = rank_from_singular_values(reg.s, noise, T, min_rank=1, max_rank=3)
             if reg.rank == 3 and FLAT_RATIO and reg.s[2] < FLAT_RATIO * reg.s[1]:
