@@ -23,7 +23,7 @@ segmentation_node:
     run_every: 1
     min_frames: 12
     min_track_frames: 8
-    coverage: 0.8
+    coverage: 0.0                         # 0 = by camera model: 0.7 affine, 0.8 perspective
     n_objects: 0
     min_assign_frames: 3
     assign_threshold: 4.0

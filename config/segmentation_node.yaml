@@ -26,7 +26,7 @@ segmentation_node:
     run_every: 1                          # batch segmentation every k frames
     min_frames: 12                        # labels start once the window holds this many frames
     min_track_frames: 8
-    coverage: 0.8
+    coverage: 0.0                         # 0 = by camera model: 0.7 affine, 0.8 perspective
     n_objects: 0                          # 0 = estimate
     min_assign_frames: 3
     assign_threshold: 4.0

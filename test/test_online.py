@@ -29,8 +29,8 @@ def make_scene(n_frames=300, seed=0, points=(150, 100, 80), enter=(0, 0, 100), l
                churn=0.01, noise=0.5, scale=200.0, flat=(), spread=0.6, turn=(0.01, 0.02), wobble=(0.2, 0.4)):
     """Rigid bodies seen by a scaled-orthographic camera, features dying and being replaced.
 
-    Object k exists from frame enter[k] to leave[k]; each frame a fraction `churn` of its
-    features dies and as many new ones (new ids) are born on the same body. Bodies in `flat`
+    Object k exists from frame enter[k] to leave[k]; each frame a fraction `churn` (or
+    churn[k]) of its features dies and as many new ones (new ids) are born on the same body. Bodies in `flat`
     are planes (local z = 0); bodies start within +-spread of the image centre (scaled). Each
     turns at a rate drawn from `turn` (rad a frame) about one axis plus a wobble of an
     amplitude drawn from `wobble` (rad) about another.
@@ -63,7 +63,7 @@ def make_scene(n_frames=300, seed=0, points=(150, 100, 80), enter=(0, 0, 100), l
                 continue
             ids = alive[k]
             if ids.size:
-                ids = ids[rng.random(ids.size) >= churn]
+                ids = ids[rng.random(ids.size) >= (churn[k] if np.ndim(churn) else churn)]
             n_new = points[k] - ids.size
             new = np.arange(next_id, next_id + n_new)
             next_id += n_new
@@ -184,10 +184,19 @@ def test_features_between_runs_get_nearest_subspace():
     seg = OnlineSegmenter(segmenter_factory=oracle_factory(scene), run_every=10,
                           min_frames=10, compute_poses=False)
     results, _ = run(seg, scene)
-    errors, switches = summary(results)
+    errors, _ = summary(results)
     # Only the first few frames of a new feature's life and its first run can be unassigned.
     assert errors[20:].mean() < 0.05, errors[20:].mean()
-    assert switches <= 1
+    # The bodies in view from the start keep their ids between runs. The one entering at frame
+    # 100 fits no subspace until a run takes it in (its young features borrow labels meanwhile);
+    # from the first run after that it holds one id of its own.
+    known = [(out.labels[truth < 2], out.ids[truth < 2], truth[truth < 2]) for out, truth in results]
+    assert id_switches(known) == 0
+    entered = [(out.labels[truth == 2], out.ids[truth == 2], truth[truth == 2])
+               for out, truth in results if out.stamp >= scene.stamps[100 + 10]]
+    assert id_switches(entered) == 0
+    first = entered[0][0]
+    assert np.bincount(first[first >= 0]).argmax() not in {0, 1}
     not_ran = [out for out, _ in results if not out.stats['ran_segmenter']]
     assert len(not_ran) > 0.8 * len(results)
 
@@ -280,6 +289,11 @@ def test_parameters_are_checked():
         OnlineSegmenter(run_every=0)
     with pytest.raises(ValueError, match='order_split_ratio'):
         OnlineSegmenter(order_split_ratio=-1.0)
+    with pytest.raises(ValueError, match='coverage'):
+        OnlineSegmenter(coverage=1.5)
+    # coverage 0 (the default): by camera model, a perspective camera's span shorter.
+    assert OnlineSegmenter().coverage == 0.7 and OnlineSegmenter(coverage=0.9).coverage == 0.9
+    assert OnlineSegmenter(camera_model='perspective').coverage == 0.8
 
 
 def test_sim_segments_a_scene_with_objects_entering_and_leaving():
@@ -300,6 +314,30 @@ def test_sim_segments_a_scene_with_objects_entering_and_leaving():
     assert all(out.object_ids.size == 3 for out in entered)
     out, _ = results[-1]
     assert out.stats['rank'] > 0 and out.object_ids.size == 2 and out.rotations.shape == (2, 3, 3)
+
+
+def test_an_object_whose_tracks_are_all_young_stays_in_the_fit(monkeypatch):
+    # A body whose tracks live ten frames or so (an entering object's, or a moving camera's
+    # background): the span that covers 70 % of the features in view leaves out all but a few
+    # of them, and the object drops out of the fit. The span also covers half of each
+    # object's features, so it stays.
+    import ms_ros.core.online as online
+    scene = make_scene(n_frames=80, seed=3, points=(150, 120, 90), enter=(0, 0, 0), leave=(None,) * 3,
+                       churn=(0.0, 0.0, 0.1))
+
+    def third_body_error():
+        seg = OnlineSegmenter(method='sim', min_frames=10, compute_poses=False)
+        results, _ = run(seg, scene)
+        late = [(out, truth) for out, truth in results if out.stamp >= scene.stamps[40]]
+        wrong = [np.mean(out.labels[truth == 2] != np.bincount(
+            np.maximum(out.labels[truth == 2], 0)).argmax()) for out, truth in late]
+        return float(np.mean(wrong)), min(out.object_ids.size for out, _ in late)
+
+    error, fewest = third_body_error()
+    assert error < 0.1 and fewest == 3, (error, fewest)
+    monkeypatch.setattr(online, '_OBJECT_COVERAGE', 0.0)
+    error, fewest = third_body_error()
+    assert error > 0.25 and fewest < 3, (error, fewest)      # measured: 0.31, two objects
 
 
 @pytest.mark.parametrize('mode', ['thread', 'process'])

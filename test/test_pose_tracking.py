@@ -131,6 +131,29 @@ def test_window_motion_solves_a_plane_under_weak_perspective_as_orthographic():
     assert err < 3.0, err
 
 
+def test_a_plane_with_one_foreign_track_is_still_posed_as_a_plane():
+    # The transparent scene's plane: a labelling 99 % right leaves it a track of another body.
+    # That track alone lifts W* to rank 3, and the general fit gave the plane a depth and a
+    # turn of its own (tens of degrees off); posed without it, the plane is a plane again.
+    rng = np.random.default_rng(5)
+    R = true_rotations(30, seed=5)
+    P = np.column_stack([rng.uniform(-0.5, 0.5, (24, 2)), np.zeros(24)])
+    X = project(R, P, np.zeros((30, 3)), noise=0.5, seed=5)
+    other = project(true_rotations(30, seed=11), rng.uniform(-0.3, 0.3, (1, 3)), np.zeros((30, 3)),
+                    noise=0.5, seed=6)
+    sigma = np.full(25, 0.5)
+    Rw, _, motion = window_motion(np.concatenate([X, other], axis=1), 'orthographic', sigma,
+                                  return_motion=True)
+    assert motion.degenerate == 'planar'
+    assert np.isnan(motion.shape[:, -1]).all() and np.isfinite(motion.shape[:, :-1]).all()
+    truth = R[-1] @ R[0].T
+    err = min(rotation_angle_deg(Rw[-1].T @ truth), rotation_angle_deg((D @ Rw[-1] @ D).T @ truth))
+    assert err < 3.0, err
+    # A body's depth spreads over its tracks: a box is not taken for a plane with outliers.
+    box = project(R, rng.uniform(-0.5, 0.5, (25, 3)), np.zeros((30, 3)), noise=0.5, seed=7)
+    assert window_motion(box, 'orthographic', sigma, return_motion=True)[2].degenerate == 'general'
+
+
 def test_newest_pose_from_the_cached_shape_continues_the_chain():
     """Per-frame poses from a window's shape (pose_tracking.newest_pose) match the truth like window fits."""
     rng = np.random.default_rng(5)

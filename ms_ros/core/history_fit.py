@@ -42,8 +42,9 @@ def _frame_rows(X, seen, S, min_points):
     x0 = np.where(seen[..., None], X, 0.0)
     xbar = x0.sum(axis=1) / nz                                       # (F, 2)
     Sc = S.T[None] - Sbar[:, None]                                   # (F, P, 3)
-    G = np.einsum('fp,fpi,fpj->fij', w, Sc, Sc)                      # (F, 3, 3)
-    B = np.einsum('fp,fpi,fpk->fki', w, Sc, x0 - xbar[:, None])      # (F, 2, 3)
+    wSc = np.swapaxes(w[..., None] * Sc, 1, 2)                       # (F, 3, P)
+    G = wSc @ Sc                                                     # (F, 3, 3)
+    B = np.swapaxes(wSc @ (x0 - xbar[:, None]), 1, 2)                # (F, 2, 3)
     tr = np.trace(G, axis1=1, axis2=2)
     # A flat set of points leaves a frame's rows undetermined off its plane (section 8).
     ok &= np.linalg.det(G) > 1e-6 * np.maximum(tr, 1e-300) ** 3
@@ -60,8 +61,9 @@ def _frame_rows(X, seen, S, min_points):
 def _points(X, seen, M, c, S_old):
     """Each point's least-squares position from the rows of the frames it is seen in (S_old where too few)."""
     w = seen.astype(float)
-    G = np.einsum('fp,fki,fkj->pij', w, M, M)                        # (P, 3, 3)
-    b = np.einsum('fp,fki,fpk->pi', w, M, np.where(seen[..., None], X - c[:, None], 0.0))
+    F = M.shape[0]
+    G = (w.T @ (np.swapaxes(M, 1, 2) @ M).reshape(F, 9)).reshape(-1, 3, 3)   # (P, 3, 3)
+    b = (np.where(seen[..., None], X - c[:, None], 0.0) @ M).sum(axis=0)      # (P, 3)
     ev = np.linalg.eigvalsh(G)
     ok = ev[:, 0] > 1e-9 * np.maximum(ev[:, -1], 1e-300)
     S = S_old.copy()

@@ -284,6 +284,12 @@ def _prime_method(method):
 
 
 
+# Share of the features in view whose tracks the segmented span covers (coverage=0: by camera).
+_AFFINE_COVERAGE = 0.7
+_PERSPECTIVE_COVERAGE = 0.8
+# Nor may the span leave out more than half of one object's features in view (an object whose
+# tracks are mostly young, as an entering one's are, would drop out of the fit).
+_OBJECT_COVERAGE = 0.5
 # Largest angle, degrees, between a longer span's and the window's own turn over the window for
 # the longer span to replace it (a wrong tilt branch of a plane is off by tens of degrees).
 _LONG_AGREEMENT_DEG = 10.0
@@ -333,7 +339,7 @@ class OnlineSegmenter:
     """
 
     def __init__(self, method='sim', F=30, run_every=1, min_frames=12, min_track_frames=8,
-                 coverage=0.8, segmenter_params=None, n_objects=None, min_assign_frames=3,
+                 coverage=0.0, segmenter_params=None, n_objects=None, min_assign_frames=3,
                  assign_threshold=4.0, noise_floor=0.5, min_overlap=3, id_memory=30,
                  spatial_neighbours=5, young_confidence=0.5, reacquire_radius=6.0,
                  reacquire_frames=6, reacquire_confidence=0.9, compute_poses=True, background=False,
@@ -355,7 +361,14 @@ class OnlineSegmenter:
         self.run_every = int(run_every)
         self.min_frames = int(min_frames)
         self.min_track_frames = int(min_track_frames)
-        self.coverage = float(coverage)
+        # 0: by camera model. Longer spans tell apart bodies whose motions are nearly dependent
+        # over a few frames (a moving camera's background and a slow box: offline check,
+        # moving-camera 8 -> 10 of 10 seeds at 0.7); under perspective they also let the affine
+        # model's misfit split a near body (close-ups 8 -> 6 of 10), so 0.8 there.
+        if not 0.0 <= float(coverage) <= 1.0:
+            raise ValueError(f'coverage must lie in [0, 1] (0 = by camera model), got {coverage}')
+        self.coverage = float(coverage) or (_PERSPECTIVE_COVERAGE if camera_model == 'perspective'
+                                            else _AFFINE_COVERAGE)
         self.segmenter_params = dict(segmenter_params or {})
         self.n_objects = n_objects
         self.min_assign_frames = int(min_assign_frames)
@@ -437,6 +450,8 @@ class OnlineSegmenter:
         self._member_ids = np.zeros(0, np.int64)   # sorted feature ids of the last segmentation
         self._member_obj = np.zeros(0, np.int64)   # their stable object ids
         self._fit_frames = 0
+        self._last_ids = np.zeros(0, np.int64)     # the last frame's features (sorted) and labels
+        self._last_labels = np.zeros(0, np.int64)
         self._since_run = None
         self._pending = None                       # (future, meta) of a background fit in flight
         self._generation = getattr(self, '_generation', -1) + 1
@@ -511,6 +526,8 @@ class OnlineSegmenter:
         cols = np.searchsorted(win_ids, check.ids)
         labels, bases, W = self._label(X, run, cols, check.ids)
         labels = self._label_young(labels, run[cols], check, W, cols, bases)
+        order = np.argsort(check.ids, kind='stable')
+        self._last_ids, self._last_labels = check.ids[order], labels[order]
         self._reacquired.record(check.ids, check.u, check.v, labels)
         object_ids = np.unique(labels[labels >= 0])
         rotations, translations = self._poses(X, run, cols, labels, object_ids, bases, check)
@@ -532,7 +549,8 @@ class OnlineSegmenter:
         """Start (background) or run the batch segmenter on the tracks complete over the last T frames.
 
         T is the longest span, at least min_track_frames, whose complete tracks cover
-        `coverage` of the features in view, so a newly entered object soon takes part.
+        `coverage` of the features in view and half of each object's (by the last frame's
+        labels), so a newly entered object soon takes part and none drops out of the fit.
         Returns True when a new model was adopted now.
         """
         if self._pending is not None:
@@ -540,7 +558,16 @@ class OnlineSegmenter:
         n_cur = int(np.count_nonzero(run > 0))
         spans = np.arange(self.window.fill, self.min_track_frames - 1, -1)
         covered = run.size - np.searchsorted(np.sort(run), spans, side='left')
-        good = np.flatnonzero(covered >= self.coverage * n_cur)
+        ok = covered >= self.coverage * n_cur
+        if self._last_ids.size:
+            # Nor most of one object's features (_OBJECT_COVERAGE), by the last frame's labels.
+            pos = np.minimum(np.searchsorted(self._last_ids, win_ids), self._last_ids.size - 1)
+            last = np.where((self._last_ids[pos] == win_ids) & (run > 0), self._last_labels[pos], -1)
+            for obj in np.unique(last[last >= 0]):
+                r = np.sort(run[last == obj])
+                if r.size >= 2 * _MIN_MEMBERS:
+                    ok &= r.size - np.searchsorted(r, spans, side='left') >= _OBJECT_COVERAGE * r.size
+        good = np.flatnonzero(ok)
         T = int(spans[good[0]]) if good.size else self.min_track_frames
         held = self._held(win_ids, run)
         sel = (run >= T) & ~held

@@ -36,6 +36,12 @@ OUTLIER_FACTOR = 4.0
 # Relative change of the weak-perspective scale (the object's depth) allowed per frame when a
 # cached shape poses a frame from the last rotation: a prior, so a flat set of points keeps it.
 SCALE_STEP_STD = 0.01
+# A track whose distance from the best plane's motion (rank 2 of W*) exceeds this many times its
+# own noise energy (2 F sigma^2; chi-square over 2F terms, so 3 is far out in its tail) may be
+# foreign to a plane: a rank-3 fit that is rank 2 without at most PLANE_OUTLIERS such tracks is
+# a plane, posed without them (_plane_without_foreign_tracks).
+PLANE_OUTLIER_RATIO = 3.0
+PLANE_OUTLIERS = 2
 
 
 def window_sigma(sigma, floor=SIGMA_FLOOR):
@@ -58,6 +64,43 @@ def rotation_gauge(R_w, R_pub, anchor='oldest'):
     w = np.ones(n) if anchor == 'all' else np.linspace(1.0, 1.0 / n, n)
     # argmin_G sum_f w_f ||R_w(f) G - R_pub(f)||_F^2 over rotations: Procrustes on sum w R_w^T R_pub.
     return _nearest_rotation(np.einsum('f,fji,fjk->ik', w, R_w, R_pub)[None])[0]
+
+
+def _plane_without_foreign_tracks(X, reg, sigma):
+    """(registration without them, kept (P,) mask) when reg's rank 3 comes from a few foreign
+    tracks on a plane, else None.
+
+    A labelling that is 99 % right leaves a plane a track or two of another body. Such a track
+    alone lifts W* to rank 3 (the noise test of section 9 counts its energy), and the general
+    fit then gives the plane a depth and turn that nothing supports, tens of degrees off. The
+    track farthest from the best plane motion (rank 2 of W*), when it is far out of its noise
+    (PLANE_OUTLIER_RATIO) and the PLANE_OUTLIERS worst hold half the energy beyond the noise,
+    is set aside, up to PLANE_OUTLIERS of them (one at a time: a strong foreign track tilts the
+    rank-2 fit towards itself and so pushes others out too); if the rest is rank 2 it is a
+    plane (section 8) with outliers. A body's depth spreads over most of its tracks, so it
+    rarely gets past the first test, and without a few of them it stays rank 3.
+    """
+    if reg.rank != 3 or reg.U is None or int(reg.complete.sum()) < 8:
+        return None
+    F = X.shape[0]
+    sig_all = np.broadcast_to(np.asarray(sigma, float), (X.shape[1],))
+    keep = np.ones(X.shape[1], bool)
+    for _ in range(PLANE_OUTLIERS):
+        Wr = measurement_matrix(reg.C)                               # W* (2F x n)
+        U2 = reg.U[:, :2]
+        ratio = (np.sum((Wr - U2 @ (U2.T @ Wr)) ** 2, axis=0)
+                 / (2 * F * sig_all[keep][reg.complete] ** 2))
+        worst = int(np.argmax(ratio))
+        excess = np.maximum(ratio - 1.0, 0.0)
+        if ratio[worst] <= PLANE_OUTLIER_RATIO or np.sort(excess)[-PLANE_OUTLIERS:].sum() < 0.5 * excess.sum():
+            return None                     # (most of a box's tracks share its depth energy)
+        keep[np.flatnonzero(keep)[np.flatnonzero(reg.complete)[worst]]] = False
+        reg = _register(X[:, keep], sig_all[keep])
+        if reg.degenerate == 'planar':
+            return reg, keep
+        if reg.rank != 3 or reg.U is None:
+            return None
+    return None
 
 
 def _refit_without_outliers(X, motion, camera, sigma):
@@ -94,7 +137,16 @@ def window_motion(X_obj, camera='weak-perspective', sigma=1.0, return_motion=Fal
     X = np.asarray(X_obj, dtype=float)
     # One registration and rank test serves both camera models (the rank does not depend on it).
     reg = _register(X, sigma)
-    motion = _solve(reg, camera)
+    plane = _plane_without_foreign_tracks(X, reg, sigma)
+    if plane is not None:
+        reg, keep = plane
+        motion = _solve(reg, camera)
+        # Shape columns for every input point: the foreign ones are NaN (not part of the body).
+        shape = np.full((3, X.shape[1]), np.nan)
+        shape[:, keep] = motion.shape
+        motion.shape = shape
+    else:
+        motion = _solve(reg, camera)
     if motion.degenerate == 'general':
         motion = _refit_without_outliers(X, motion, camera, sigma)
     n_complete = int(np.isfinite(X).all(axis=(0, 2)).sum())

@@ -66,7 +66,8 @@ PARAMS = (
           range=(1, 1000)),
     Param('min_frames', 12, 'frames in the window before labels are published', range=(2, 1000)),
     Param('min_track_frames', 8, 'shortest span (frames) of the tracks the segmenter sees', range=(2, 1000)),
-    Param('coverage', 0.8, 'fraction of the features in view the segmented span must cover', range=(0.05, 1.0)),
+    Param('coverage', 0.0, 'fraction of the features in view the segmented span must cover; '
+          '0 = by camera model (0.7 affine, 0.8 perspective)', range=(0.0, 1.0)),
     Param('n_objects', 0, 'number of objects, 0 = estimate', range=(0, 100)),
     Param('min_assign_frames', 3, 'frames a new feature needs before the subspace test', range=(2, 1000)),
     Param('assign_threshold', 4.0, 'subspace residual, in noise units, for a new feature to join an object',
