@@ -178,14 +178,14 @@ def test_planar_refinement_reaches_the_least_squares_minimum():
 
 
 def test_gram_singular_values_match_the_svd():
-    from ms_ros.core.shape_motion import _svd_by_gram
+    from ms_ros.core.shape_motion import svd_by_gram
     rng = np.random.default_rng(0)
     for shape in ((60, 150), (60, 20)):
         W = rng.normal(size=(shape[0], 3)) @ rng.normal(size=(3, shape[1])) * 50 + rng.normal(size=shape)
         U, s, _ = np.linalg.svd(W, full_matrices=False)
-        s_all, U_all = _svd_by_gram(W)
+        s_all, U_all = svd_by_gram(W)
         np.testing.assert_allclose(s_all, s, rtol=1e-8, atol=1e-6)
-        s_top, U_top = _svd_by_gram(W, top=3)
+        s_top, U_top = svd_by_gram(W, top=3)
         np.testing.assert_allclose(s_top[:3], s[:3], rtol=1e-10)
         np.testing.assert_allclose(s_top[3] ** 2, np.sum(s[3:] ** 2), rtol=1e-6)   # the tail energy
         for U_g in (U_all[:, :3], U_top[:, :3]):

@@ -31,6 +31,7 @@ from ms_ros.core.pose_tracking import (CAMERA_MODELS, SIGMA_FLOOR, RotationChain
                                       newest_pose, published_translations, shape_model, window_motion,
                                       window_sigma)
 from ms_ros.core.registry import make_segmenter
+from ms_ros.core.shape_motion import svd_by_gram
 from ms_ros.core.rotation_filter import RotationFilter
 from ms_ros.core.replay_scoring import relative_rotation_error_deg
 from ms_ros.core.window import SlidingWindow, run_lengths
@@ -203,8 +204,10 @@ def _affine_basis(Wk, d, noise_floor):
     """(mean (2T,), basis (2T, d), noise) of trajectories Wk (2T, n): their d-dimensional affine
     subspace and the residual std its own members leave (not below noise_floor)."""
     mean = Wk.mean(axis=1)
-    U, s, _ = np.linalg.svd(Wk - mean[:, None], full_matrices=False)
-    d = min(d, s.size)
+    # The d leading directions and the energy of the rest (per frame, per object: by the
+    # smaller Gram matrix, several times cheaper than a full SVD).
+    s, U = svd_by_gram(Wk - mean[:, None], top=d)
+    d = min(d, U.shape[1])
     resid = np.sqrt(np.sum(s[d:] ** 2) / max((Wk.shape[0] - d) * (Wk.shape[1] - d - 1), 1))
     return mean, U[:, :d], max(resid, noise_floor)
 
@@ -317,18 +320,39 @@ def _subspace_residuals(W, lengths, columns, fits):
     W: 2L x N (u rows, then v rows); column i is compared on the rows of its last lengths[i]
     frames only (a young track), by least squares on the basis restricted to those rows.
     fits: (mean (2L,), basis (2L, d), ...) per object.
+
+    On the per-frame path, so vectorised over the columns: each one's normal equations
+    (U^T M_i U) c = U^T M_i r_i, M_i its rows, with U^T M U for every length from cumulative
+    sums over the frames. A length whose rows leave the basis short of rank is solved by
+    lstsq (minimum norm) instead.
     """
     L = W.shape[0] // 2
-    e2 = np.empty((len(fits), columns.size))
-    for length in np.unique(lengths):
-        group = np.flatnonzero(lengths == length)
-        rows = np.concatenate([np.arange(L - length, L), np.arange(2 * L - length, 2 * L)])
-        w = W[rows][:, columns[group]]
-        for j, (mean, U, *_) in enumerate(fits):
-            r = w - mean[rows, None]
-            Uo = U[rows]
-            coef, *_ = np.linalg.lstsq(Uo, r, rcond=None)
-            e2[j, group] = np.sum((r - Uo @ coef) ** 2, axis=0)
+    lengths = np.asarray(lengths)
+    n = columns.size
+    e2 = np.empty((len(fits), n))
+    if n == 0:
+        return e2
+    age = np.arange(L)[::-1]                                          # frames back from the newest
+    mask = np.tile(age[:, None] < lengths[None, :], (2, 1))          # (2L, n) rows of each column
+    w = W[:, columns]
+    for j, (mean, U, *_) in enumerate(fits):
+        r = np.where(mask, w - mean[:, None], 0.0)
+        # U^T M U for the last l frames, l = 1..L: cumulative outer products, newest frame first.
+        outer = np.einsum('fi,fj->fij', U[:L], U[:L]) + np.einsum('fi,fj->fij', U[L:], U[L:])
+        G_len = np.cumsum(outer[::-1], axis=0)                       # [l - 1]: last l frames
+        G = G_len[np.minimum(lengths, L) - 1]                         # (n, d, d)
+        b = (U.T @ r).T                                               # (n, d)
+        ev = np.linalg.eigvalsh(G)
+        good = ev[:, 0] > 1e-8 * np.maximum(ev[:, -1], 1e-300)
+        coef = np.zeros_like(b)
+        if good.any():
+            coef[good] = np.linalg.solve(G[good], b[good][..., None])[..., 0]
+        fit = np.einsum('nd,nd->n', b, coef)                         # |projection|^2 = b . c
+        e2[j] = np.maximum(np.sum(r * r, axis=0) - fit, 0.0)
+        for i in np.flatnonzero(~good):
+            rows = mask[:, i]
+            c, *_ = np.linalg.lstsq(U[rows], r[rows, i], rcond=None)
+            e2[j, i] = np.sum((r[rows, i] - U[rows] @ c) ** 2)
     return e2
 
 

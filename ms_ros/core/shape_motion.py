@@ -345,7 +345,7 @@ def _shape_from_motion(R, scales, C):
     return np.linalg.solve(MtM + 1e-10 * np.trace(MtM) * np.eye(3), M.T @ Wr)
 
 
-def _svd_by_gram(Wr, top=None):
+def svd_by_gram(Wr, top=None):
     """Singular values (descending) and left vectors of Wr from its smaller Gram matrix.
 
     W* is 2F x n with n often far above 2F: eigh of the 2F x 2F (or n x n) Gram matrix is
@@ -416,7 +416,7 @@ def _register(X_obj, sigma=1.0, T=1.0):
         motion = C - C.mean(axis=0)
         if np.sum(motion ** 2) > T * noise:
             Wr = measurement_matrix(C)                               # W* (2F x n)
-            reg.s, reg.U = _svd_by_gram(Wr, top=3)
+            reg.s, reg.U = svd_by_gram(Wr, top=3)
             reg.rank = rank_from_singular_values(reg.s, noise, T, min_rank=1, max_rank=3)
             if reg.rank == 3 and FLAT_RATIO and reg.s[2] < FLAT_RATIO * reg.s[1]:
                 reg.rank = 2
