@@ -22,7 +22,7 @@ constraints.
 import numpy as np
 
 from ms_ros.core.pose_tracking import OUTLIER_FACTOR
-from ms_ros.core.shape_motion import _MIRROR, ObjectMotion, _rotations_from_rows, metric_upgrade
+from ms_ros.core.shape_motion import _MIRROR, ObjectMotion, _rotations_from_rows, metric_upgrade, svd_by_gram
 from ms_ros.core.trajectories import measurement_matrix
 
 # Points of the shape a history frame needs in view for its projection rows.
@@ -150,5 +150,9 @@ def affine_shape(X):
     """(3, P) shape up to an affine map of complete trajectories X (F, P, 2): eqs. 5-6 without the upgrade."""
     X = np.asarray(X, float)
     C = X - X.mean(axis=1, keepdims=True)                            # registered, eq. 12
-    _, s, Vt = np.linalg.svd(measurement_matrix(C), full_matrices=False)
-    return np.sqrt(s[:3])[:, None] * Vt[:3]
+    Wr = measurement_matrix(C)
+    # The three leading pairs from the smaller Gram matrix (svd_by_gram): S = Sigma^1/2 V^T
+    # = Sigma^-1/2 U^T W*.
+    s, U = svd_by_gram(Wr, top=3)
+    s = np.where(s[:3] > 0, s[:3], 1.0)
+    return (U[:, :3].T @ Wr) / np.sqrt(s)[:, None]

@@ -312,8 +312,10 @@ def depth_information(X, sigma=SIGMA_FLOOR):
     if X.ndim != 3 or X.shape[0] < 2 or X.shape[1] < 4 or not np.isfinite(X).all():
         return 0.0
     C = X - X.mean(axis=1, keepdims=True)
-    s = np.linalg.svd(measurement_matrix(C), compute_uv=False)
-    return float(s[2] ** 2) / float(np.median(sigma)) ** 2
+    Wr = measurement_matrix(C)
+    # s_3^2: the third eigenvalue of the smaller Gram matrix (a fraction of an SVD's cost).
+    w = np.linalg.eigvalsh(Wr @ Wr.T if Wr.shape[0] <= Wr.shape[1] else Wr.T @ Wr)
+    return float(max(w[-3], 0.0)) / float(np.median(sigma)) ** 2
 
 
 def newest_pose(model, ids, u, v, camera='weak-perspective', min_points=6, prior=None):
