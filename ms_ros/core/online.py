@@ -327,7 +327,7 @@ def _subspace_residuals(W, lengths, columns, fits):
     lstsq (minimum norm) instead.
     """
     L = W.shape[0] // 2
-    lengths = np.asarray(lengths)
+    lengths = np.clip(np.asarray(lengths), 1, L)
     n = columns.size
     e2 = np.empty((len(fits), n))
     if n == 0:
@@ -340,7 +340,7 @@ def _subspace_residuals(W, lengths, columns, fits):
         # U^T M U for the last l frames, l = 1..L: cumulative outer products, newest frame first.
         outer = np.einsum('fi,fj->fij', U[:L], U[:L]) + np.einsum('fi,fj->fij', U[L:], U[L:])
         G_len = np.cumsum(outer[::-1], axis=0)                       # [l - 1]: last l frames
-        G = G_len[np.minimum(lengths, L) - 1]                         # (n, d, d)
+        G = G_len[lengths - 1]                                        # (n, d, d)
         b = (U.T @ r).T                                               # (n, d)
         ev = np.linalg.eigvalsh(G)
         good = ev[:, 0] > 1e-8 * np.maximum(ev[:, -1], 1e-300)

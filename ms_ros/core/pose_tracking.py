@@ -83,7 +83,7 @@ def _plane_without_foreign_tracks(X, reg, sigma):
     if reg.rank != 3 or reg.U is None or int(reg.complete.sum()) < 8:
         return None
     F = X.shape[0]
-    sig_all = np.broadcast_to(np.asarray(sigma, float), (X.shape[1],))
+    sig_all = np.maximum(np.broadcast_to(np.asarray(sigma, float), (X.shape[1],)), 1e-12)
     keep = np.ones(X.shape[1], bool)
     for _ in range(PLANE_OUTLIERS):
         Wr = measurement_matrix(reg.C)                               # W* (2F x n)
