@@ -5,10 +5,8 @@ from scipy.spatial.transform import Rotation
 
 from ms_ros.core.history_fit import affine_shape, history_motion
 from ms_ros.core.pose_tracking import depth_information
-from ms_ros.core.replay_scoring import rotation_angle_deg
+from ms_ros.core.replay_scoring import relative_rotation_error_deg as relative_error_deg
 from ms_ros.core.shape_motion import metric_upgrade, recover_shape_and_motion
-
-D = np.diag([1.0, 1.0, -1.0])
 
 
 def slow_body(seed, F=60, P=80, rate=0.005, noise=0.5):
@@ -26,12 +24,6 @@ def slow_body(seed, F=60, P=80, rate=0.005, noise=0.5):
     start = rng.integers(0, 40, P)
     X[np.arange(F)[:, None] < start[None]] = np.nan
     return X, R
-
-
-def relative_error_deg(Ra, Rb, Ta, Tb):
-    """Error of the turn Ra -> Rb against Ta -> Tb, up to the affine camera's depth mirror."""
-    E, T = Rb @ Ra.T, Tb @ Ta.T
-    return min(rotation_angle_deg(E.T @ T), rotation_angle_deg((D @ E @ D).T @ T))
 
 
 def test_the_history_fixes_a_slow_bodys_turn_better_than_its_window():

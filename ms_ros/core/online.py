@@ -314,6 +314,14 @@ _EXTEND_FRAMES = 8
 _HISTORY_RESIDUAL = 1.5
 
 
+def _labels_of(sorted_ids, labels, feature_ids):
+    """labels[i] of each of feature_ids found in sorted_ids (ascending), -1 for the others."""
+    if sorted_ids.size == 0:
+        return np.full(np.shape(feature_ids), -1, np.int64)
+    pos = np.minimum(np.searchsorted(sorted_ids, feature_ids), sorted_ids.size - 1)
+    return np.where(sorted_ids[pos] == feature_ids, labels[pos], -1)
+
+
 def _subspace_residuals(W, lengths, columns, fits):
     """(len(fits), n) squared distances of W's `columns` from each affine subspace in `fits`.
 
@@ -585,8 +593,7 @@ class OnlineSegmenter:
         ok = covered >= self.coverage * n_cur
         if self._last_ids.size:
             # Nor most of one object's features (_OBJECT_COVERAGE), by the last frame's labels.
-            pos = np.minimum(np.searchsorted(self._last_ids, win_ids), self._last_ids.size - 1)
-            last = np.where((self._last_ids[pos] == win_ids) & (run > 0), self._last_labels[pos], -1)
+            last = np.where(run > 0, _labels_of(self._last_ids, self._last_labels, win_ids), -1)
             for obj in np.unique(last[last >= 0]):
                 r = np.sort(run[last == obj])
                 if r.size >= 2 * _MIN_MEMBERS:
@@ -917,10 +924,7 @@ class OnlineSegmenter:
 
     def _member_labels(self, feature_ids):
         """Object id each feature got in the last segmentation, -1 if it was not part of it."""
-        if self._member_ids.size == 0:
-            return np.full(feature_ids.shape, -1, np.int64)
-        pos = np.minimum(np.searchsorted(self._member_ids, feature_ids), self._member_ids.size - 1)
-        return np.where(self._member_ids[pos] == feature_ids, self._member_obj[pos], -1)
+        return _labels_of(self._member_ids, self._member_obj, feature_ids)
 
     def _label(self, X, run, cols, cur_ids):
         """Labels of the newest frame's features and each object's subspace {id: (mean, basis, noise, cols)}."""
@@ -1055,12 +1059,12 @@ class OnlineSegmenter:
 
     def _weaker_than(self, obj, model, R_w, motion, win_stamps, member_ids, depth):
         """Whether the object's cached shape should pose it rather than this window fit: the
-        fit's tracks show depth (`depth`, _depth_info) less than _WEAKER_DEPTH of the shape's, or
+        fit is general and its tracks show depth (`depth`, _depth_info; None for any other fit)
+        less than _WEAKER_DEPTH of the shape's, or
         the object has lost a share _HIDING of the features in view it had at most over the
         last F frames (it is being hidden or leaving the view) and the fit is missing, not
         general, or over much fewer frames or tracks than the fit the shape came from."""
-        if (R_w is not None and motion is not None and motion.degenerate == 'general'
-                and depth < _WEAKER_DEPTH * model.depth_info):
+        if depth is not None and depth < _WEAKER_DEPTH * model.depth_info:
             return True
         if not self._hiding(obj):
             return False
@@ -1224,7 +1228,7 @@ class OnlineSegmenter:
             else:
                 win_stamps = stamps[-1:]
             general = R_w is not None and motion is not None and motion.degenerate == 'general'
-            depth = self._depth_info(member_ids, win_stamps, sigma) if general else 0.0
+            depth = self._depth_info(member_ids, win_stamps, sigma) if general else None
             if model is not None and self._weaker_than(int(obj), model, R_w, motion, win_stamps, member_ids, depth):
                 # The window's tracks fix depth less than the cached shape's did, or most of
                 # the object is hidden (behind another, or leaving the view) and the tracks left

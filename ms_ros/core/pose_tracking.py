@@ -103,6 +103,15 @@ def _plane_without_foreign_tracks(X, reg, sigma):
     return None
 
 
+def _with_rejected_columns(motion, kept):
+    """motion (fitted to the points `kept` (P,) of a window) with a shape column for every point
+    of it: the rejected ones NaN (not part of the body)."""
+    shape = np.full((3, kept.size), np.nan)
+    shape[:, kept] = motion.shape
+    motion.shape = shape
+    return motion
+
+
 def _refit_without_outliers(X, motion, camera, sigma):
     """The motion refitted without points whose reprojection error marks them as mislabelled."""
     complete = np.isfinite(X).all(axis=(0, 2))
@@ -117,12 +126,7 @@ def _refit_without_outliers(X, motion, camera, sigma):
     if not bad.any() or (complete & ~bad).sum() < 6:
         return motion
     sig = sigma[~bad] if np.ndim(sigma) else sigma
-    refit = recover_shape_and_motion(X[:, ~bad], camera=camera, sigma=sig)
-    # Shape columns for every input point: the rejected ones are NaN (not part of the body).
-    shape = np.full((3, X.shape[1]), np.nan)
-    shape[:, ~bad] = refit.shape
-    refit.shape = shape
-    return refit
+    return _with_rejected_columns(recover_shape_and_motion(X[:, ~bad], camera=camera, sigma=sig), ~bad)
 
 
 def window_motion(X_obj, camera='weak-perspective', sigma=1.0, return_motion=False):
@@ -139,12 +143,7 @@ def window_motion(X_obj, camera='weak-perspective', sigma=1.0, return_motion=Fal
     reg = _register(X, sigma)
     plane = _plane_without_foreign_tracks(X, reg, sigma)
     if plane is not None:
-        reg, keep = plane
-        motion = _solve(reg, camera)
-        # Shape columns for every input point: the foreign ones are NaN (not part of the body).
-        shape = np.full((3, X.shape[1]), np.nan)
-        shape[:, keep] = motion.shape
-        motion.shape = shape
+        motion = _with_rejected_columns(_solve(plane[0], camera), plane[1])
     else:
         motion = _solve(reg, camera)
     if motion.degenerate == 'general':
