@@ -29,6 +29,19 @@ def test_a_corner_redetected_where_a_lost_track_went_takes_its_label():
     assert m.inherited(np.array([9])).tolist() == [-1]
 
 
+def test_velocities_are_matched_by_id_when_ids_come_unsorted():
+    m = LostTrackMemory(radius=3.0, frames=3)
+    # Ids in tracker order, not ascending: 8 moves 4 px right a frame, 3 stays, 5 moves down.
+    _frame(m, [8, 3, 5], [[10, 10], [50, 50], [90, 10]], [1, 2, 3])
+    _frame(m, [8, 3, 5], [[14, 10], [50, 50], [90, 14]], [1, 2, 3])
+    _frame(m, [3, 8, 5], [[50, 50], [18, 10], [90, 18]], [2, 1, 3])
+    # Track 8 is lost; a corner where its own velocity takes it (26, 10 two frames on) takes
+    # its label. With another track's velocity it would be predicted 8 px away.
+    _frame(m, [5, 3], [[90, 22], [50, 50]], [3, 2])
+    taken = _frame(m, [5, 3, 20], [[90, 26], [50, 50], [26.5, 10]], [3, 2, -1])
+    assert taken.tolist() == [-1, -1, 1]
+
+
 def test_a_lost_track_is_forgotten_after_its_frames_and_given_to_one_corner_only():
     m = LostTrackMemory(radius=3.0, frames=2)
     _frame(m, [1, 2], [[10, 10], [80, 80]], [3, 5])

@@ -35,7 +35,7 @@ class LostTrackMemory:
         self._inherited = {}              # new feature id -> label taken over
 
     def observe(self, ids, u, v):
-        """A new frame (ids ascending): tracks gone since the last labelled frame join the lost
+        """A new frame (ids in any order): tracks gone since the last labelled frame join the lost
         pool; features new since then are matched to it (nearest predicted position)."""
         self._frame += 1
         if self._prev is None:
@@ -67,14 +67,16 @@ class LostTrackMemory:
             self._lost = np.delete(self._lost, sorted(taken), axis=0)
 
     def record(self, ids, u, v, labels):
-        """The frame's published labels (ids ascending); velocities against the last frame."""
+        """The frame's published labels (ids in any order); velocities against the last frame."""
         u = np.asarray(u, float)
         v = np.asarray(v, float)
         du = np.zeros(u.shape)
         dv = np.zeros(v.shape)
         if self._prev is not None and self._prev_frame == self._frame - 1 and self._prev[0].size:
             p_ids = self._prev[0]
-            pos = np.minimum(np.searchsorted(p_ids, ids), p_ids.size - 1)
+            order = np.argsort(p_ids, kind="stable")    # trackers need not publish ids sorted
+            at = np.minimum(np.searchsorted(p_ids, ids, sorter=order), p_ids.size - 1)
+            pos = order[at]
             seen = p_ids[pos] == ids
             du[seen] = u[seen] - self._prev[1][pos[seen]]
             dv[seen] = v[seen] - self._prev[2][pos[seen]]
