@@ -258,6 +258,43 @@ def test_flat_object_under_tracker_drift_is_solved_as_a_plane():
     assert recover_shape_and_motion(X, sigma=0.1).degenerate == 'general'
 
 
+def thin_body(seed, F=45, P=80, depth=3.0, noise=0.3, drift=0.0):
+    """(F, P, 2) pixels of a 300 x 40 px strip +-depth px thick, turning slowly; true R.
+
+    drift adds a random walk per feature (a KLT tracker's drift)."""
+    rng = np.random.default_rng(seed)
+    S = np.vstack([rng.uniform(-150, 150, P), rng.uniform(-20, 20, P), rng.uniform(-depth, depth, P)])
+    S -= S.mean(axis=1, keepdims=True)
+    t = np.arange(F) - F / 2
+    R = (Rotation.from_rotvec(np.column_stack([0.004 * t, 0.005 * t, 0.006 * t]))
+         * Rotation.from_rotvec([0.3, 0.2, 1.4])).as_matrix()
+    X = np.einsum('fij,jp->fpi', R[:, :2], S) + np.array([300.0, 240.0])
+    X = X + rng.normal(scale=noise, size=X.shape)
+    if drift:
+        X = X + np.cumsum(rng.normal(scale=drift, size=X.shape), axis=0)
+    return X, R
+
+
+def test_a_thin_body_whose_third_direction_is_drift_is_solved_as_a_plane():
+    # Its W* has s_3/s_2 = 0.017-0.021, above FLAT_RATIO: without the drift test all six are
+    # fitted general (2.8-6.5 deg), with it planar (2.5-5.4 deg).
+    import ms_ros.core.shape_motion as sm
+    for seed in range(6):
+        X, R = thin_body(seed, drift=0.05)
+        m = recover_shape_and_motion(X, sigma=0.3)
+        assert m.degenerate == 'planar', seed
+        assert np.isfinite(m.rotations).all() and relative_rotation_error_deg(m.rotations, R) < 8.0
+    # White noise of the same weight (s_3/s_2 = 0.023-0.029, s_4/s_3 = 0.59-0.63) is not drift:
+    # the body's little depth is real and it stays general.
+    for seed in range(6):
+        X, _ = thin_body(seed, depth=5.0, noise=0.6)
+        assert recover_shape_and_motion(X, sigma=0.6).degenerate == 'general', seed
+    # The third direction's singular values alone do not tell the two apart.
+    X, _ = thin_body(0, drift=0.05)
+    reg = sm._register(X, 0.3)
+    assert reg.s[2] < sm.DRIFT_FLAT_RATIO * reg.s[1] and reg.s[3] > sm.DRIFT_TAIL * reg.s[2]
+
+
 def test_shape_solve_survives_views_without_depth():
     from ms_ros.core.shape_motion import _shape_from_motion
     R = np.broadcast_to(np.eye(3), (10, 3, 3))              # the same view in every frame

@@ -9,7 +9,8 @@ non-negative third moment of depth, sum_p z_p^3 >= 0, one choice for all frames.
 Relative rotations R_f R_0^T are therefore comparable to ground truth up to that mirror.
 
 Degeneracies (section 8): a plane (registered rank 2, or rank 3 with a third singular
-value below FLAT_RATIO of the second) keeps a tilt-sign ambiguity in every frame under
+value below FLAT_RATIO of the second, or below DRIFT_FLAT_RATIO when that third direction is
+tracker drift: _third_direction_is_drift) keeps a tilt-sign ambiguity in every frame under
 orthography; it is resolved by smooth motion over the whole window (_continuous_mirrors)
 and stays weak where the plane turns little out of its own plane (its tilt is then hardly
 constrained over a 30-frame window). Lines, translating objects, weak-perspective planes,
@@ -36,6 +37,15 @@ _MIRROR = np.diag([1.0, 1.0, -1.0])
 # into depth. Measured on the synthetic scenes: planes 0.000-0.006, boxes >= 0.007 (a box
 # seen mostly by one face and turning slowly), a 35 x 300 px rod 0.016-0.038.
 FLAT_RATIO = 0.006
+# Up to DRIFT_FLAT_RATIO a rank 3 is also taken for a plane when its third direction looks like
+# tracker drift rather than depth: the fourth singular value is above DRIFT_TAIL of the third,
+# and its direction in time (the left singular vector, per u and v block) is smooth, lag-1
+# autocorrelation above DRIFT_AUTOCORRELATION. Sensor noise is white (about 0 on feature
+# bags, -0.33..0.05 on a face-on box); KLT drift is a random walk per track (0.86-0.96 on the
+# thin rod through render + KLT, whose general fits then drift 3-11 deg over 30 frames).
+DRIFT_FLAT_RATIO = 0.03
+DRIFT_TAIL = 0.5
+DRIFT_AUTOCORRELATION = 0.5
 
 
 @dataclass
@@ -416,12 +426,26 @@ def _register(X_obj, sigma=1.0, T=1.0):
         motion = C - C.mean(axis=0)
         if np.sum(motion ** 2) > T * noise:
             Wr = measurement_matrix(C)                               # W* (2F x n)
-            reg.s, reg.U = svd_by_gram(Wr, top=3)
+            reg.s, reg.U = svd_by_gram(Wr, top=4)
             reg.rank = rank_from_singular_values(reg.s, noise, T, min_rank=1, max_rank=3)
             if reg.rank == 3 and FLAT_RATIO and reg.s[2] < FLAT_RATIO * reg.s[1]:
                 reg.rank = 2
+            elif reg.rank == 3 and _third_direction_is_drift(reg.s, reg.U):
+                reg.rank = 2
             reg.degenerate = {3: 'general', 2: 'planar', 1: 'linear'}[reg.rank]
     return reg
+
+
+def _third_direction_is_drift(s, U):
+    """Whether a flat rank-3 W* (singular values s, left vectors U) owes its third direction to
+    tracker drift (DRIFT_FLAT_RATIO, DRIFT_TAIL, DRIFT_AUTOCORRELATION)."""
+    if s.size < 4 or U.shape[1] < 4 or not (s[2] < DRIFT_FLAT_RATIO * s[1] and s[3] > DRIFT_TAIL * s[2]):
+        return False
+    u4 = U[:, 3]
+    half = u4.size // 2                                              # u rows, then v rows (eq. 1)
+    blocks = (u4[:half], u4[half:])
+    ac = np.mean([float(b[1:] @ b[:-1]) / max(float(b @ b), 1e-300) for b in blocks])
+    return bool(ac > DRIFT_AUTOCORRELATION)
 
 
 def recover_shape_and_motion(X_obj, camera='orthographic', sigma=1.0, T=1.0):
