@@ -203,11 +203,17 @@ def near_frontal_plane(seed, F=30, P=200, noise=0.5, drift=0.0):
     S -= S.mean(axis=1, keepdims=True)
     t = np.arange(F) - F / 2
     R = Rotation.from_rotvec(np.column_stack([np.full(F, 0.07), 0.004 * t, 0.002 * t])).as_matrix()
+    return tracked_image(rng, R, S, noise, drift), R
+
+
+def tracked_image(rng, R, S, noise, drift):
+    """(F, P, 2) orthographic image of S (3, P) under rotations R about (300, 240) px, with white
+    noise and, if drift, a random walk per feature (a KLT tracker's drift)."""
     X = np.einsum('fij,jp->fpi', R[:, :2], S) + np.array([300.0, 240.0])
     X = X + rng.normal(scale=noise, size=X.shape)
     if drift:
         X = X + np.cumsum(rng.normal(scale=drift, size=X.shape), axis=0)
-    return X, R
+    return X
 
 
 def test_near_fronto_parallel_plane_keeps_one_tilt_branch():
@@ -268,11 +274,7 @@ def thin_body(seed, F=45, P=80, depth=3.0, noise=0.3, drift=0.0):
     t = np.arange(F) - F / 2
     R = (Rotation.from_rotvec(np.column_stack([0.004 * t, 0.005 * t, 0.006 * t]))
          * Rotation.from_rotvec([0.3, 0.2, 1.4])).as_matrix()
-    X = np.einsum('fij,jp->fpi', R[:, :2], S) + np.array([300.0, 240.0])
-    X = X + rng.normal(scale=noise, size=X.shape)
-    if drift:
-        X = X + np.cumsum(rng.normal(scale=drift, size=X.shape), axis=0)
-    return X, R
+    return tracked_image(rng, R, S, noise, drift), R
 
 
 def test_a_thin_body_whose_third_direction_is_drift_is_solved_as_a_plane():

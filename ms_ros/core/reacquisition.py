@@ -29,7 +29,7 @@ class LostTrackMemory:
 
     def reset(self):
         self._frame = 0
-        self._prev = None                 # (ids, u, v, du, dv, labels) of the last labelled frame
+        self._prev = None                 # (ids ascending, u, v, du, dv, labels) of the last labelled frame
         self._prev_frame = None
         self._lost = np.zeros((0, 6))     # rows: u, v, du, dv, label, frame last seen
         self._inherited = {}              # new feature id -> label taken over
@@ -68,20 +68,20 @@ class LostTrackMemory:
 
     def record(self, ids, u, v, labels):
         """The frame's published labels (ids in any order); velocities against the last frame."""
-        u = np.asarray(u, float)
-        v = np.asarray(v, float)
+        # Kept sorted by id (trackers need not publish them so): the next frame looks them up.
+        ids = np.asarray(ids, np.int64)
+        order = np.argsort(ids, kind='stable')
+        ids, u, v = ids[order], np.asarray(u, float)[order], np.asarray(v, float)[order]
+        labels = np.asarray(labels, np.int64)[order]
         du = np.zeros(u.shape)
         dv = np.zeros(v.shape)
         if self._prev is not None and self._prev_frame == self._frame - 1 and self._prev[0].size:
             p_ids = self._prev[0]
-            order = np.argsort(p_ids, kind="stable")    # trackers need not publish ids sorted
-            at = np.minimum(np.searchsorted(p_ids, ids, sorter=order), p_ids.size - 1)
-            pos = order[at]
+            pos = np.minimum(np.searchsorted(p_ids, ids), p_ids.size - 1)
             seen = p_ids[pos] == ids
             du[seen] = u[seen] - self._prev[1][pos[seen]]
             dv[seen] = v[seen] - self._prev[2][pos[seen]]
-        self._prev = (np.asarray(ids, np.int64).copy(), u.copy(), v.copy(), du, dv,
-                      np.asarray(labels, np.int64).copy())
+        self._prev = (ids, u, v, du, dv, labels)
         self._prev_frame = self._frame
         if self._inherited:
             alive = set(np.asarray(ids).tolist())

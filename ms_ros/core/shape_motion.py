@@ -10,7 +10,7 @@ Relative rotations R_f R_0^T are therefore comparable to ground truth up to that
 
 Degeneracies (section 8): a plane (registered rank 2, or rank 3 with a third singular
 value below FLAT_RATIO of the second, or below DRIFT_FLAT_RATIO when that third direction is
-tracker drift: _third_direction_is_drift) keeps a tilt-sign ambiguity in every frame under
+tracker drift: _flat) keeps a tilt-sign ambiguity in every frame under
 orthography; it is resolved by smooth motion over the whole window (_continuous_mirrors)
 and stays weak where the plane turns little out of its own plane (its tilt is then hardly
 constrained over a 30-frame window). Lines, translating objects, weak-perspective planes,
@@ -428,17 +428,18 @@ def _register(X_obj, sigma=1.0, T=1.0):
             Wr = measurement_matrix(C)                               # W* (2F x n)
             reg.s, reg.U = svd_by_gram(Wr, top=4)
             reg.rank = rank_from_singular_values(reg.s, noise, T, min_rank=1, max_rank=3)
-            if reg.rank == 3 and FLAT_RATIO and reg.s[2] < FLAT_RATIO * reg.s[1]:
-                reg.rank = 2
-            elif reg.rank == 3 and _third_direction_is_drift(reg.s, reg.U):
+            if reg.rank == 3 and _flat(reg.s, reg.U):
                 reg.rank = 2
             reg.degenerate = {3: 'general', 2: 'planar', 1: 'linear'}[reg.rank]
     return reg
 
 
-def _third_direction_is_drift(s, U):
-    """Whether a flat rank-3 W* (singular values s, left vectors U) owes its third direction to
-    tracker drift (DRIFT_FLAT_RATIO, DRIFT_TAIL, DRIFT_AUTOCORRELATION)."""
+def _flat(s, U):
+    """Whether a rank-3 W* (singular values s, left vectors U) is a plane: its third singular
+    value below FLAT_RATIO of the second, or below DRIFT_FLAT_RATIO with a third direction
+    that is tracker drift (DRIFT_TAIL, DRIFT_AUTOCORRELATION)."""
+    if s[2] < FLAT_RATIO * s[1]:
+        return True
     if s.size < 4 or U.shape[1] < 4 or not (s[2] < DRIFT_FLAT_RATIO * s[1] and s[3] > DRIFT_TAIL * s[2]):
         return False
     u4 = U[:, 3]
