@@ -545,8 +545,9 @@ def _swept(scene, obj, start, frames, keep):
 def test_an_object_mostly_hidden_keeps_its_pose_from_its_cached_shape(seed):
     # Nine tenths of object 0 are hidden from frame 40 to 60, and the strip in view keeps losing
     # features and gaining new ones. Window fits of the strip alone are short and thin; the shape
-    # learnt before it hid (extended with the strip's new points) poses it. Measured medians
-    # 2.4 / 1.4 / 1.4 / 2.8 degrees; posed from window fits alone 8.8 / 7.7 / 2.5 / 4.1.
+    # learnt before it hid (adjusted with the strip's new points, adjust_kept_frames) poses it.
+    # Measured medians 0.5 / 0.7 / 0.7 / 0.8 degrees (2.4 / 1.4 / 1.4 / 2.8 with the new points
+    # triangulated once from the poses); posed from window fits alone 8.8 / 7.7 / 2.5 / 4.1.
     from ms_ros.core.replay_scoring import pose_error_summary
     scene = _swept(make_scene(n_frames=120, seed=seed, points=(150, 90), enter=(0, 0), leave=(None, None),
                               noise=0.3, churn=0.05), obj=0, start=40, frames=20, keep=0.1)

@@ -6,7 +6,7 @@ import pytest
 import threadpoolctl
 from scipy.spatial.transform import Rotation
 
-from ms_ros.core.pose_tracking import (RotationChains, extend_shape, frame_projection, newest_pose, shape_model,
+from ms_ros.core.pose_tracking import (RotationChains, newest_pose, shape_model,
                                       window_motion, window_sigma)
 from ms_ros.core.replay_scoring import rotation_angle_deg
 
@@ -241,37 +241,3 @@ def test_one_face_of_a_cached_shape_is_posed_from_the_last_rotation():
             rel = loose[0] @ R_pub.T
             free.append(min(rotation_angle_deg(rel.T @ rel_true), rotation_angle_deg((D @ rel @ D).T @ rel_true)))
     assert not free or np.median(free) > 3.0, np.median(free)
-
-
-def test_new_tracks_join_a_cached_shape_from_the_frames_it_posed():
-    """Points first seen after the fit join the shape by least squares over the frames the shape
-    posed (extend_shape), so the object is still posed once the fit's own points are gone."""
-    rng = np.random.default_rng(9)
-    R = true_rotations(70, seed=9)
-    P = rng.uniform(-0.5, 0.5, (90, 3))
-    t = np.cumsum(rng.normal(scale=0.003, size=(70, 3)), axis=0)
-    X = project(R, P, t, noise=0.2, seed=9)
-    old, new = np.arange(60), np.arange(60, 90)
-    chains = RotationChains()
-    Rw, _, motion = window_motion(X[:30, old], 'weak-perspective', np.full(60, 0.2), return_motion=True)
-    R_pub = chains.update(1, np.arange(30), Rw)
-    model = shape_model(old, motion, R_pub, chains.last_window, np.full(60, 0.2))
-    prior = newest_pose(model, old, X[29, old, 0], X[29, old, 1])[0]
-    A, c = [], []
-    for f in range(30, 45):
-        prior = newest_pose(model, old, X[f, old, 0], X[f, old, 1], prior=prior)[0]
-        Af, cf = frame_projection(model, prior, old, X[f, old, 0], X[f, old, 1])
-        A.append(Af)
-        c.append(cf)
-    tracks = X[30:45, new].copy()
-    tracks[:10, :5] = np.nan                            # five seen in too few of those frames
-    assert extend_shape(model, np.stack(A), np.stack(c), new, tracks, min_frames=8) == 25
-    assert np.isin(new[5:], model.ids).all() and not np.isin(new[:5], model.ids).any()
-    # Straight turns are too little to fix a depth: nothing joins.
-    flat = dataclasses.replace(model, ids=model.ids[:60], shape=model.shape[:, :60])
-    assert extend_shape(flat, np.stack([A[0]] * 15), np.stack([c[0]] * 15), new, X[30:45, new]) == 0
-    for f in range(45, 70):                             # the fit's own points hidden
-        prior = newest_pose(model, new[5:], X[f, new[5:], 0], X[f, new[5:], 1], prior=prior)[0]
-        rel_est, rel_true = prior @ R_pub.T, R[f] @ R[29].T
-        err = min(rotation_angle_deg(rel_est.T @ rel_true), rotation_angle_deg((D @ rel_est @ D).T @ rel_true))
-        assert err < 1.0, (f, err)

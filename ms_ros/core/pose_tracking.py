@@ -273,8 +273,14 @@ class ShapeModel:
     span: int = 0            # frames of the window fit it came from
     # How strongly the fit's tracks showed their depth (depth_information of its complete tracks).
     depth_info: float = 0.0
-    # While kept: per posed frame (stamp, A (2, 3), c (2,)), image = A @ shape + c (extend_shape).
+    # While kept: per posed frame (stamp, R (3, 3), s, c (2,)), image = s R[:2] @ shape + c.
     frames: list = field(default_factory=list)
+    # The ids of the window fit's own points (the others were added while kept).
+    fit_ids: np.ndarray = None
+
+    def __post_init__(self):
+        if self.fit_ids is None:
+            self.fit_ids = self.ids.copy()
 
 
 def shape_model(ids, motion, R_pub, last_window, sigma=SIGMA_FLOOR):
@@ -414,38 +420,6 @@ def frame_projection(model, R, ids, u, v):
     x = np.column_stack([np.asarray(u, float)[found], np.asarray(v, float)[found]])
     c = np.median(x - (A @ model.shape[:, pos[found]]).T, axis=0)
     return A, c
-
-
-def extend_shape(model, A, c, new_ids, tracks, min_frames=8, min_turn=0.03, max_rms=1.0):
-    """Add to model the 3-D points of new tracks seen in frames of known projection; returns how many.
-
-    A (K, 2, 3), c (K, 2): the frames' projections (frame_projection); tracks (K, n, 2) the
-    new features' image points there (NaN where not seen). With the cameras known, each point
-    is the linear least-squares solution of A_f X + c_f = x_f over the frames it was seen in
-    (at least min_frames, eq. 4 solved for one column of S); kept when those frames turn
-    enough to fix its depth (smallest over largest singular value of the stacked A_f at least
-    min_turn) and it reprojects within max_rms pixels.
-    """
-    new_ids = np.asarray(new_ids, np.int64)
-    seen = np.isfinite(tracks).all(axis=2)                      # (K, n)
-    add_ids, add_pts = [], []
-    for j in np.flatnonzero(seen.sum(axis=0) >= min_frames):
-        rows = seen[:, j]
-        M = A[rows].reshape(-1, 3)
-        b = (tracks[rows, j] - c[rows]).reshape(-1)
-        sv = np.linalg.svd(M, compute_uv=False)
-        if sv[2] < min_turn * sv[0]:
-            continue
-        X, *_ = np.linalg.lstsq(M, b, rcond=None)
-        if np.sqrt(np.mean((M @ X - b) ** 2)) <= max_rms:
-            add_ids.append(new_ids[j])
-            add_pts.append(X)
-    if add_ids:
-        ids = np.concatenate([model.ids, add_ids])
-        shape = np.concatenate([model.shape, np.array(add_pts).T], axis=1)
-        order = np.argsort(ids, kind='stable')
-        model.ids, model.shape = ids[order], shape[:, order]
-    return len(add_ids)
 
 
 def _rotation_from_prior(Sc, xc, prior, scale, iterations=6, scale_std=None, sigma=SIGMA_FLOOR):

@@ -1,0 +1,219 @@
+"""Bundle adjustment of a hiding object's recent frames with the points of its known shape held fixed.
+
+While an object is hidden in part (behind another, at the image border) its cached shape
+(pose_tracking.ShapeModel) poses it from the points still in view (newest_pose), and the
+tracks born on the part that comes back into view join the shape. Triangulated once from the
+poses of a few frames that turn little, as they were until this module, the new points'
+depths were poor; once they outnumbered the old points in view the poses followed them and
+drifted. Measured on the occlusion scene (feature tracks, seed 1): the far box's median
+30-frame rotation error was 4.4 deg; with the new points at their true positions, 1.8.
+
+So at each frame the frames posed since the object began to hide are adjusted jointly with
+its new points: x_fp = s_f R_f[:2] X_p + c_f (eq. 1 under weak perspective, s_f = 1 under
+orthography), least squares with Huber weights, the shape's own points fixed. Those fix the
+gauge and the depth scale, so there is none of the bas-relief valley that made a free
+adjustment of the same tracks erratic (README, "bundle adjustment"). A prior that the body
+turns smoothly (angular acceleration) carries the pose through the frames where the few
+points in view (one face of a box, seen face-on) leave its tilt loose.
+
+adjust() is Levenberg-Marquardt with the free points eliminated per point (the Schur
+complement of their 3x3 blocks): a dense system of 6 unknowns per frame. Written by hand:
+scipy's least_squares has no Schur complement, and its sparse solver took 35 ms an iteration
+on 60 frames where this takes a few.
+"""
+import numpy as np
+import scipy.sparse
+from scipy.spatial.transform import Rotation
+
+# Huber threshold, in multiples of the tracker's pixel std: tracks the labelling got wrong.
+HUBER = 3.0
+
+
+def _residuals(R, s, c, X, fr, pi, x):
+    P = np.einsum('nij,nj->ni', R[fr], X[pi])                 # (n, 3) points in camera axes
+    return s[fr, None] * P[:, :2] + c[fr] - x, P
+
+
+def _huber(r, delta):
+    """(per-observation weights, residual norms, total Huber cost)."""
+    norm = np.sqrt(np.sum(r * r, axis=1))
+    cost = float(np.sum(np.where(norm <= delta, 0.5 * norm ** 2, delta * (norm - 0.5 * delta))))
+    return np.minimum(1.0, delta / np.maximum(norm, 1e-12)), norm, cost
+
+
+def _accelerations(R):
+    """(F - 2, 3) angular accelerations, rad/frame^2: differences of the frame-to-frame turns."""
+    turns = Rotation.from_matrix(R[1:] @ np.swapaxes(R[:-1], 1, 2)).as_rotvec()
+    return turns[1:] - turns[:-1]
+
+
+def _acceleration_rows(F):
+    """(3 (F - 2), 6 F) Jacobian of _accelerations in the frames' turn unknowns (a small turn
+    per frame: exp(d_k) R_k changes turn k by about d_{k+1} - d_k)."""
+    D = np.zeros((F - 2, 3, F, 6))
+    for k in range(F - 2):
+        D[k, :, k, :3] = np.eye(3)
+        D[k, :, k + 1, :3] = -2.0 * np.eye(3)
+        D[k, :, k + 2, :3] = np.eye(3)
+    return D.reshape(3 * (F - 2), 6 * F)
+
+
+def adjust(R, s, c, X, fr, pi, x, fixed=None, sigma=0.5, iterations=3, fixed_scale=False, mu=1e-3,
+           accel_std=None):
+    """(R, s, c, X, rms px) after Levenberg-Marquardt from the given start.
+
+    R (F, 3, 3), s (F,), c (F, 2): each frame's rotation, scale and image offset; X (P, 3) the
+    points, fixed (P,) bool those held as given; observation i is point pi[i] seen at x[i]
+    (2,) in frame fr[i]. fixed_scale: an orthographic camera (s stays as given). accel_std:
+    the std of the angular acceleration, rad/frame^2, of a prior that the body turns smoothly
+    (None: none), against the tracker's pixel std sigma.
+    """
+    R, s, c, X = R.copy(), np.array(s, float), np.array(c, float), np.array(X, float)
+    F, n_pts, n = R.shape[0], X.shape[0], fr.size
+    free = np.ones(n_pts, bool) if fixed is None else ~np.asarray(fixed, bool)
+    delta = HUBER * float(sigma)
+    prior = accel_std is not None and R.shape[0] >= 3
+    lam2 = (float(sigma) / float(accel_std)) ** 2 if prior else 0.0
+    D = _acceleration_rows(R.shape[0]) if prior else None
+    r, Pc = _residuals(R, s, c, X, fr, pi, x)
+    w, norm, cost = _huber(r, delta)
+    e = _accelerations(R).ravel() if prior else None
+    if prior:
+        cost += 0.5 * lam2 * float(e @ e)
+    # One-hot maps observation -> frame and -> point: sums over observations as matrix products.
+    to_frame = scipy.sparse.csr_matrix((np.ones(n), (fr, np.arange(n))), shape=(F, n))
+    to_point = scipy.sparse.csr_matrix((np.ones(n), (pi, np.arange(n))), shape=(n_pts, n))
+    on_free = free[pi]
+    for _ in range(iterations):
+        # Jacobians per observation: frame unknowns (turn 3, scale 1, offset 2), point unknowns 3.
+        Jf = np.zeros((n, 2, 6))
+        sf = s[fr]
+        Jf[:, 0, 1], Jf[:, 0, 2] = sf * Pc[:, 2], -sf * Pc[:, 1]
+        Jf[:, 1, 0], Jf[:, 1, 2] = -sf * Pc[:, 2], sf * Pc[:, 0]
+        if not fixed_scale:
+            Jf[:, :, 3] = Pc[:, :2]
+        Jf[:, 0, 4] = Jf[:, 1, 5] = 1.0
+        Jx = sf[:, None, None] * R[fr][:, :2] * on_free[:, None, None]     # (n, 2, 3), 0 on fixed
+        wJfT = (w[:, None, None] * Jf).transpose(0, 2, 1)
+        wJxT = (w[:, None, None] * Jx).transpose(0, 2, 1)
+        A = (to_frame @ (wJfT @ Jf).reshape(n, 36)).reshape(F, 6, 6)
+        B = (to_point @ (wJxT @ Jx).reshape(n, 9)).reshape(n_pts, 3, 3)
+        B[~free] = np.eye(3)                                      # (no unknowns there)
+        E = wJfT @ Jx                                             # (n, 6, 3)
+        gf = to_frame @ (wJfT @ r[:, :, None])[:, :, 0]
+        gx = to_point @ (wJxT @ r[:, :, None])[:, :, 0]
+        if fixed_scale:
+            A[:, 3, 3] = 1.0
+        Em = np.zeros((F, 6, n_pts, 3))
+        np.add.at(Em, (fr, slice(None), pi, slice(None)), E)
+        Em = Em.reshape(6 * F, 3 * n_pts)
+        converged = False
+        while True:
+            Ad = A + mu * np.einsum('fii->fi', A)[:, :, None] * np.eye(6) + 1e-9 * np.eye(6)
+            Bd = B + mu * np.einsum('pii->pi', B)[:, :, None] * np.eye(3) + 1e-9 * np.eye(3)
+            Binv = np.linalg.inv(Bd)
+            EB = (Em.reshape(6 * F, n_pts, 1, 3) @ Binv[None]).reshape(6 * F, 3 * n_pts)
+            S = -EB @ Em.T
+            Sb = S.reshape(F, 6, F, 6)
+            Sb[np.arange(F), :, np.arange(F), :] += Ad
+            rhs = -gf.ravel() + EB @ gx.ravel()
+            if prior:
+                S += lam2 * D.T @ D
+                rhs -= lam2 * D.T @ e
+            try:
+                df = np.linalg.solve(S, rhs).reshape(F, 6)
+            except np.linalg.LinAlgError:
+                return R, s, c, X, float(np.sqrt(np.mean(np.sum(r * r, axis=1)) / 2.0))
+            dx = np.einsum('pkl,pl->pk', Binv, -gx - (Em.T @ df.ravel()).reshape(n_pts, 3))
+            dx[~free] = 0.0
+            Rn = Rotation.from_rotvec(df[:, :3]).as_matrix() @ R
+            sn = s if fixed_scale else s + df[:, 3]
+            cn, Xn = c + df[:, 4:], X + dx
+            rn, P_new = _residuals(Rn, sn, cn, Xn, fr, pi, x)
+            wn, normn, cost_n = _huber(rn, delta)
+            en = _accelerations(Rn).ravel() if prior else None
+            if prior:
+                cost_n += 0.5 * lam2 * float(en @ en)
+            if cost_n < cost and np.all(sn > 0):
+                converged = cost - cost_n < 1e-8 * cost
+                R, s, c, X, r, Pc, w, cost, e = Rn, sn, cn, Xn, rn, P_new, wn, cost_n, en
+                mu = max(mu / 10.0, 1e-9)
+                break
+            mu *= 10.0
+            if mu > 1e6:
+                converged = True
+                break
+        if converged:
+            break
+    return R, s, c, X, float(np.sqrt(np.mean(np.sum(r * r, axis=1)) / 2.0))
+
+
+def adjust_kept_frames(model, ids, tracks, fixed_scale=False, iterations=3, min_frames=8, min_turn=0.03,
+                       max_rms=1.0, accel_std=None):
+    """Adjust a kept ShapeModel's recorded frames and its new points to their tracks; returns
+    (R, scale, c, rms px over its points in view) of the newest frame, or None when there is
+    too little to adjust.
+
+    model.frames: (stamp, R, s, c) per frame posed from it, oldest first; ids (n,) the
+    features to use (the model's and the object's newer ones), tracks (K, n, 2) their image
+    points in those K frames (NaN where not seen). The points of the window fit the model
+    came from (model.fit_ids) are held fixed; the others are free. Afterwards the frames
+    hold their adjusted poses, and a free point seen in at least min_frames frames that turn
+    enough to fix its depth (smallest over largest singular value of its stacked s R[:2] at
+    least min_turn) and reprojecting within max_rms pixels is in the shape, at its adjusted
+    position.
+    """
+    ids = np.asarray(ids, np.int64)
+    tracks = np.asarray(tracks, float)
+    K = len(model.frames)
+    if K < 2 or tracks.shape[:2] != (K, ids.size):
+        return None
+    seen = np.isfinite(tracks).all(axis=2)                              # (K, n)
+    in_model = np.isin(ids, model.ids)
+    fixed = np.isin(ids, model.fit_ids)
+    # A free point needs 3 views to say anything about the poses; fixed points need one.
+    use = seen.sum(axis=0) >= np.where(fixed, 1, 3)
+    if not (use & fixed).any():
+        return None
+    ids, tracks, seen, in_model, fixed = ids[use], tracks[:, use], seen[:, use], in_model[use], fixed[use]
+    R = np.stack([f[1] for f in model.frames])
+    s = np.array([f[2] for f in model.frames], float)
+    c = np.stack([f[3] for f in model.frames])
+    X = np.empty((ids.size, 3))
+    pos = np.searchsorted(model.ids, ids[in_model])
+    X[in_model] = model.shape[:, pos].T
+    A = s[:, None, None] * R[:, :2]                                     # (K, 2, 3)
+    centroid = model.shape.mean(axis=1)
+    for j in np.flatnonzero(~in_model):
+        # Linear triangulation from the recorded poses, its depth along the newest view held
+        # weakly at the shape's centroid (a few frames that turn little barely fix it).
+        rows = seen[:, j]
+        M = np.vstack([A[rows].reshape(-1, 3), 0.1 * s[-1] * R[-1, 2]])
+        b = np.append((tracks[rows, j] - c[rows]).reshape(-1), 0.1 * s[-1] * R[-1, 2] @ centroid)
+        X[j] = np.linalg.lstsq(M, b, rcond=None)[0]
+    fr, pi = np.nonzero(seen)
+    R, s, c, X, _ = adjust(R, s, c, X, fr, pi, tracks[fr, pi], fixed=fixed, sigma=model.sigma,
+                           iterations=iterations, fixed_scale=fixed_scale, accel_std=accel_std)
+    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(X)) and np.all(s > 0)):
+        return None
+    model.frames = [(f[0], R[k], float(s[k]), c[k]) for k, f in enumerate(model.frames)]
+    A = s[:, None, None] * R[:, :2]
+    accept = np.zeros(ids.size, bool)
+    for j in np.flatnonzero(~fixed & (seen.sum(axis=0) >= min_frames)):
+        rows = seen[:, j]
+        M = A[rows].reshape(-1, 3)
+        sv = np.linalg.svd(M, compute_uv=False)
+        r = M @ X[j] + c[rows].reshape(-1) - tracks[rows, j].reshape(-1)
+        accept[j] = sv[2] >= min_turn * sv[0] and np.sqrt(np.mean(r ** 2)) <= max_rms
+    # Points in the model that no longer pass stay where they were.
+    update = accept & in_model
+    model.shape[:, np.searchsorted(model.ids, ids[update])] = X[update].T
+    add = accept & ~in_model
+    if add.any():
+        all_ids = np.concatenate([model.ids, ids[add]])
+        shape = np.concatenate([model.shape, X[add].T], axis=1)
+        order = np.argsort(all_ids, kind='stable')
+        model.ids, model.shape = all_ids[order], shape[:, order]
+    last = fr == K - 1
+    r = s[-1] * (X[pi[last]] @ R[-1, :2].T) + c[-1] - tracks[-1, pi[last]]
+    return R[-1], float(s[-1]), c[-1], float(np.sqrt(np.mean(r ** 2)))
