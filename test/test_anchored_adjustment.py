@@ -112,3 +112,12 @@ def test_new_tracks_join_a_kept_shape_and_the_pose_follows_the_truth_once_its_ow
     rms_old = np.sqrt(np.mean((placed(S_old) - P[old].T) ** 2))
     # Within twice the error of the window fit's own points (a 1 x 1 x 1 box), from its shape.
     assert rms_new < 2.0 * rms_old and rms_new < 0.05
+
+
+def test_a_steady_turn_has_no_acceleration_across_a_dropped_frame():
+    from ms_ros.core.anchored_adjustment import _accelerations
+    R = Rotation.from_rotvec(np.arange(6)[:, None] * [0.0, 0.02, 0.0]).as_matrix()
+    kept = [0, 1, 3, 4, 5]                                # frame 2 dropped
+    assert np.abs(_accelerations(R[kept], np.array([1.0, 2.0, 1.0, 1.0]))).max() < 1e-9
+    # Taken as consecutive, the gap reads as a jerk of the turn rate.
+    assert np.abs(_accelerations(R[kept], np.ones(4))).max() > 0.01

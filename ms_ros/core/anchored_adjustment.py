@@ -41,32 +41,37 @@ def _huber(r, delta):
     return np.minimum(1.0, delta / np.maximum(norm, 1e-12)), norm, cost
 
 
-def _accelerations(R):
-    """(F - 2, 3) angular accelerations, rad/frame^2: differences of the frame-to-frame turns."""
-    turns = Rotation.from_matrix(R[1:] @ np.swapaxes(R[:-1], 1, 2)).as_rotvec()
-    return turns[1:] - turns[:-1]
+def _accelerations(R, gaps):
+    """(F - 2, 3) angular accelerations, rad/frame^2: differences of the turn rates between frames
+    `gaps` (F - 1,) frames apart."""
+    rates = Rotation.from_matrix(R[1:] @ np.swapaxes(R[:-1], 1, 2)).as_rotvec() / gaps[:, None]
+    return (rates[1:] - rates[:-1]) / (0.5 * (gaps[1:] + gaps[:-1]))[:, None]
 
 
-def _acceleration_rows(F):
+def _acceleration_rows(gaps):
     """(3 (F - 2), 6 F) Jacobian of _accelerations in the frames' turn unknowns (a small turn
     per frame: exp(d_k) R_k changes turn k by about d_{k+1} - d_k)."""
+    F = gaps.size + 1
     D = np.zeros((F - 2, 3, F, 6))
     for k in range(F - 2):
-        D[k, :, k, :3] = np.eye(3)
-        D[k, :, k + 1, :3] = -2.0 * np.eye(3)
-        D[k, :, k + 2, :3] = np.eye(3)
+        a, b = 1.0 / gaps[k], 1.0 / gaps[k + 1]
+        h = 0.5 * (gaps[k] + gaps[k + 1])
+        D[k, :, k, :3] = (a / h) * np.eye(3)
+        D[k, :, k + 1, :3] = -((a + b) / h) * np.eye(3)
+        D[k, :, k + 2, :3] = (b / h) * np.eye(3)
     return D.reshape(3 * (F - 2), 6 * F)
 
 
 def adjust(R, s, c, X, fr, pi, x, fixed=None, sigma=0.5, iterations=3, fixed_scale=False, mu=1e-3,
-           accel_std=None):
+           accel_std=None, gaps=None):
     """(R, s, c, X, rms px) after Levenberg-Marquardt from the given start.
 
     R (F, 3, 3), s (F,), c (F, 2): each frame's rotation, scale and image offset; X (P, 3) the
     points, fixed (P,) bool those held as given; observation i is point pi[i] seen at x[i]
     (2,) in frame fr[i]. fixed_scale: an orthographic camera (s stays as given). accel_std:
     the std of the angular acceleration, rad/frame^2, of a prior that the body turns smoothly
-    (None: none), against the tracker's pixel std sigma.
+    (None: none), against the tracker's pixel std sigma; gaps (F - 1,): frames between
+    consecutive frames (1 each if None: none dropped).
     """
     R, s, c, X = R.copy(), np.array(s, float), np.array(c, float), np.array(X, float)
     F, n_pts, n = R.shape[0], X.shape[0], fr.size
@@ -74,10 +79,11 @@ def adjust(R, s, c, X, fr, pi, x, fixed=None, sigma=0.5, iterations=3, fixed_sca
     delta = HUBER * float(sigma)
     prior = accel_std is not None and R.shape[0] >= 3
     lam2 = (float(sigma) / float(accel_std)) ** 2 if prior else 0.0
-    D = _acceleration_rows(R.shape[0]) if prior else None
+    gaps = np.ones(R.shape[0] - 1) if gaps is None else np.maximum(np.asarray(gaps, float), 1e-3)
+    D = _acceleration_rows(gaps) if prior else None
     r, Pc = _residuals(R, s, c, X, fr, pi, x)
     w, norm, cost = _huber(r, delta)
-    e = _accelerations(R).ravel() if prior else None
+    e = _accelerations(R, gaps).ravel() if prior else None
     if prior:
         cost += 0.5 * lam2 * float(e @ e)
     # One-hot maps observation -> frame and -> point: sums over observations as matrix products.
@@ -131,7 +137,7 @@ def adjust(R, s, c, X, fr, pi, x, fixed=None, sigma=0.5, iterations=3, fixed_sca
             cn, Xn = c + df[:, 4:], X + dx
             rn, P_new = _residuals(Rn, sn, cn, Xn, fr, pi, x)
             wn, normn, cost_n = _huber(rn, delta)
-            en = _accelerations(Rn).ravel() if prior else None
+            en = _accelerations(Rn, gaps).ravel() if prior else None
             if prior:
                 cost_n += 0.5 * lam2 * float(en @ en)
             if cost_n < cost and np.all(sn > 0):
@@ -149,7 +155,7 @@ def adjust(R, s, c, X, fr, pi, x, fixed=None, sigma=0.5, iterations=3, fixed_sca
 
 
 def adjust_kept_frames(model, ids, tracks, fixed_scale=False, iterations=3, min_frames=8, min_turn=0.03,
-                       max_rms=1.0, accel_std=None):
+                       max_rms=1.0, accel_std=None, frame_period=None):
     """Adjust a kept ShapeModel's recorded frames and its new points to their tracks; returns
     (R, scale, c, rms px over its points in view) of the newest frame, or None when there is
     too little to adjust.
@@ -161,7 +167,8 @@ def adjust_kept_frames(model, ids, tracks, fixed_scale=False, iterations=3, min_
     hold their adjusted poses, and a free point seen in at least min_frames frames that turn
     enough to fix its depth (smallest over largest singular value of its stacked s R[:2] at
     least min_turn) and reprojecting within max_rms pixels is in the shape, at its adjusted
-    position.
+    position. frame_period: the stream's frame period in stamp units, for the acceleration
+    prior across dropped frames (None: the frames are consecutive).
     """
     ids = np.asarray(ids, np.int64)
     tracks = np.asarray(tracks, float)
@@ -192,8 +199,11 @@ def adjust_kept_frames(model, ids, tracks, fixed_scale=False, iterations=3, min_
         b = np.append((tracks[rows, j] - c[rows]).reshape(-1), 0.1 * s[-1] * R[-1, 2] @ centroid)
         X[j] = np.linalg.lstsq(M, b, rcond=None)[0]
     fr, pi = np.nonzero(seen)
+    gaps = None
+    if frame_period:
+        gaps = np.diff(np.array([f[0] for f in model.frames], float)) / float(frame_period)
     R, s, c, X, _ = adjust(R, s, c, X, fr, pi, tracks[fr, pi], fixed=fixed, sigma=model.sigma,
-                           iterations=iterations, fixed_scale=fixed_scale, accel_std=accel_std)
+                           iterations=iterations, fixed_scale=fixed_scale, accel_std=accel_std, gaps=gaps)
     if not (np.all(np.isfinite(R)) and np.all(np.isfinite(X)) and np.all(s > 0)):
         return None
     model.frames = [(f[0], R[k], float(s[k]), c[k]) for k, f in enumerate(model.frames)]

@@ -1063,11 +1063,17 @@ class OnlineSegmenter:
         out = adjust_kept_frames(model, use, self.window.trajectories(use)[rows[ok]],
                                  fixed_scale=self._pose_camera == 'orthographic', min_frames=_EXTEND_FRAMES,
                                  max_rms=self.pose_residual_factor * model.residual + model.sigma,
-                                 accel_std=_KEPT_ACCEL_STD)
+                                 accel_std=_KEPT_ACCEL_STD, frame_period=self._frame_period())
         if out is None:
             return inc
         model.scale = out[1]
         return out[0], inc[1], out[3], inc[3]
+
+    def _frame_period(self):
+        """The stream's frame period in stamp units (median over the window), None before two frames."""
+        gaps = np.diff(self.window.stamps)
+        gaps = gaps[gaps > 0]
+        return float(np.median(gaps)) if gaps.size else None
 
     def _weaker_than(self, obj, model, R_w, motion, win_stamps, member_ids, depth):
         """Whether the object's cached shape should pose it rather than this window fit: the
