@@ -6,6 +6,7 @@ from scipy.spatial.transform import Rotation
 from ms_ros.core.anchored_adjustment import adjust, adjust_kept_frames
 from ms_ros.core.pose_tracking import RotationChains, frame_projection, newest_pose, shape_model, window_motion
 from ms_ros.core.replay_scoring import relative_rotation_error_deg
+from test_pose_tracking import project
 
 threadpoolctl.threadpool_limits(1)
 
@@ -20,17 +21,11 @@ def turning(n, rate=0.01, seed=0, axis=None):
     return Rotation.from_rotvec(rate * f * axis / np.linalg.norm(axis) + wobble * np.sin(f / 40.0)).as_matrix() @ R0
 
 
-def images(R, P, t, scale=200.0, noise=0.3, seed=0):
-    rng = np.random.default_rng(seed)
-    cam = np.einsum('fij,nj->fni', R, P) + t[:, None, :]
-    return 320 + scale * cam[..., :2] + rng.normal(scale=noise, size=cam[..., :2].shape)
-
-
 def test_fixed_points_stay_and_the_frames_come_back_from_a_perturbed_start():
     rng = np.random.default_rng(1)
     R = turning(12, rate=0.02, seed=1)
     P = rng.uniform(-0.5, 0.5, (40, 3))
-    x = images(R, P, np.zeros((12, 3)), noise=0.2, seed=1)
+    x = project(R, P, np.zeros((12, 3)), noise=0.2, seed=1)
     fr, pi = np.nonzero(np.ones((12, 40), bool))
     fixed = np.arange(40) < 15
     X0 = P.copy()
@@ -89,7 +84,7 @@ def test_new_tracks_join_a_kept_shape_and_the_pose_follows_the_truth_once_its_ow
     R = turning(n, rate=0.006, seed=4, axis=(0.8, 0.6, 0.0))    # out of the image plane
     P = rng.uniform(-0.5, 0.5, (100, 3))
     t = np.cumsum(rng.normal(scale=0.002, size=(n, 3)), axis=0)
-    x = images(R, P, t, noise=0.3, seed=4)
+    x = project(R, P, t, noise=0.3, seed=4)
     old, new = np.arange(60), np.arange(60, 100)
     visible = np.zeros((n, 100), bool)
     visible[:30, old] = True

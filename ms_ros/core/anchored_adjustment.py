@@ -74,22 +74,26 @@ def adjust(R, s, c, X, fr, pi, x, fixed=None, sigma=0.5, iterations=3, fixed_sca
     consecutive frames (1 each if None: none dropped).
     """
     R, s, c, X = R.copy(), np.array(s, float), np.array(c, float), np.array(X, float)
-    F, n_pts, n = R.shape[0], X.shape[0], fr.size
-    free = np.ones(n_pts, bool) if fixed is None else ~np.asarray(fixed, bool)
+    F, n = R.shape[0], fr.size
+    free = np.ones(X.shape[0], bool) if fixed is None else ~np.asarray(fixed, bool)
+    # Only free points are unknowns: number them, and their observations.
+    free_idx = np.cumsum(free) - 1
+    n_free = int(free.sum())
+    on_free = free[pi]
+    qi = free_idx[pi[on_free]]
     delta = HUBER * float(sigma)
-    prior = accel_std is not None and R.shape[0] >= 3
+    prior = accel_std is not None and F >= 3
     lam2 = (float(sigma) / float(accel_std)) ** 2 if prior else 0.0
-    gaps = np.ones(R.shape[0] - 1) if gaps is None else np.maximum(np.asarray(gaps, float), 1e-3)
+    gaps = np.ones(F - 1) if gaps is None else np.maximum(np.asarray(gaps, float), 1e-3)
     D = _acceleration_rows(gaps) if prior else None
     r, Pc = _residuals(R, s, c, X, fr, pi, x)
     w, norm, cost = _huber(r, delta)
     e = _accelerations(R, gaps).ravel() if prior else None
     if prior:
         cost += 0.5 * lam2 * float(e @ e)
-    # One-hot maps observation -> frame and -> point: sums over observations as matrix products.
+    # One-hot maps observation -> frame and -> free point: sums over observations as products.
     to_frame = scipy.sparse.csr_matrix((np.ones(n), (fr, np.arange(n))), shape=(F, n))
-    to_point = scipy.sparse.csr_matrix((np.ones(n), (pi, np.arange(n))), shape=(n_pts, n))
-    on_free = free[pi]
+    to_point = scipy.sparse.csr_matrix((np.ones(qi.size), (qi, np.arange(qi.size))), shape=(n_free, qi.size))
     for _ in range(iterations):
         # Jacobians per observation: frame unknowns (turn 3, scale 1, offset 2), point unknowns 3.
         Jf = np.zeros((n, 2, 6))
@@ -99,26 +103,25 @@ def adjust(R, s, c, X, fr, pi, x, fixed=None, sigma=0.5, iterations=3, fixed_sca
         if not fixed_scale:
             Jf[:, :, 3] = Pc[:, :2]
         Jf[:, 0, 4] = Jf[:, 1, 5] = 1.0
-        Jx = sf[:, None, None] * R[fr][:, :2] * on_free[:, None, None]     # (n, 2, 3), 0 on fixed
         wJfT = (w[:, None, None] * Jf).transpose(0, 2, 1)
-        wJxT = (w[:, None, None] * Jx).transpose(0, 2, 1)
+        Jx = sf[on_free, None, None] * R[fr[on_free]][:, :2]                # (m, 2, 3), free points
+        wJxT = (w[on_free, None, None] * Jx).transpose(0, 2, 1)
         A = (to_frame @ (wJfT @ Jf).reshape(n, 36)).reshape(F, 6, 6)
-        B = (to_point @ (wJxT @ Jx).reshape(n, 9)).reshape(n_pts, 3, 3)
-        B[~free] = np.eye(3)                                      # (no unknowns there)
-        E = wJfT @ Jx                                             # (n, 6, 3)
+        B = (to_point @ (wJxT @ Jx).reshape(-1, 9)).reshape(n_free, 3, 3)
+        E = wJfT[on_free] @ Jx                                    # (m, 6, 3)
         gf = to_frame @ (wJfT @ r[:, :, None])[:, :, 0]
-        gx = to_point @ (wJxT @ r[:, :, None])[:, :, 0]
+        gx = to_point @ (wJxT @ r[on_free, :, None])[:, :, 0]
         if fixed_scale:
             A[:, 3, 3] = 1.0
-        Em = np.zeros((F, 6, n_pts, 3))
-        np.add.at(Em, (fr, slice(None), pi, slice(None)), E)
-        Em = Em.reshape(6 * F, 3 * n_pts)
+        Em = np.zeros((F, 6, n_free, 3))
+        np.add.at(Em, (fr[on_free], slice(None), qi, slice(None)), E)
+        Em = Em.reshape(6 * F, 3 * n_free)
         converged = False
         while True:
             Ad = A + mu * np.einsum('fii->fi', A)[:, :, None] * np.eye(6) + 1e-9 * np.eye(6)
             Bd = B + mu * np.einsum('pii->pi', B)[:, :, None] * np.eye(3) + 1e-9 * np.eye(3)
             Binv = np.linalg.inv(Bd)
-            EB = (Em.reshape(6 * F, n_pts, 1, 3) @ Binv[None]).reshape(6 * F, 3 * n_pts)
+            EB = (Em.reshape(6 * F, n_free, 1, 3) @ Binv[None]).reshape(6 * F, 3 * n_free)
             S = -EB @ Em.T
             Sb = S.reshape(F, 6, F, 6)
             Sb[np.arange(F), :, np.arange(F), :] += Ad
@@ -130,11 +133,11 @@ def adjust(R, s, c, X, fr, pi, x, fixed=None, sigma=0.5, iterations=3, fixed_sca
                 df = np.linalg.solve(S, rhs).reshape(F, 6)
             except np.linalg.LinAlgError:
                 return R, s, c, X, float(np.sqrt(np.mean(np.sum(r * r, axis=1)) / 2.0))
-            dx = np.einsum('pkl,pl->pk', Binv, -gx - (Em.T @ df.ravel()).reshape(n_pts, 3))
-            dx[~free] = 0.0
+            dx = np.einsum('pkl,pl->pk', Binv, -gx - (Em.T @ df.ravel()).reshape(n_free, 3))
             Rn = Rotation.from_rotvec(df[:, :3]).as_matrix() @ R
             sn = s if fixed_scale else s + df[:, 3]
-            cn, Xn = c + df[:, 4:], X + dx
+            cn, Xn = c + df[:, 4:], X.copy()
+            Xn[free] += dx
             rn, P_new = _residuals(Rn, sn, cn, Xn, fr, pi, x)
             wn, normn, cost_n = _huber(rn, delta)
             en = _accelerations(Rn, gaps).ravel() if prior else None
@@ -152,6 +155,14 @@ def adjust(R, s, c, X, fr, pi, x, fixed=None, sigma=0.5, iterations=3, fixed_sca
         if converged:
             break
     return R, s, c, X, float(np.sqrt(np.mean(np.sum(r * r, axis=1)) / 2.0))
+
+
+def _point_normals(A, c, tracks, seen):
+    """Per track j, the normal equations of A_f X + c_f = x_f over the frames that see it:
+    (n, 3, 3) sum_f A_f^T A_f and (n, 3) sum_f A_f^T (x_f - c_f)."""
+    G = np.einsum('kn,kab->nab', seen, np.swapaxes(A, 1, 2) @ A)
+    b = np.einsum('kn,kia,kni->na', seen, A, np.where(seen[..., None], tracks - c[:, None], 0.0))
+    return G, b
 
 
 def adjust_kept_frames(model, ids, tracks, fixed_scale=False, iterations=3, min_frames=8, min_turn=0.03,
@@ -190,14 +201,14 @@ def adjust_kept_frames(model, ids, tracks, fixed_scale=False, iterations=3, min_
     pos = np.searchsorted(model.ids, ids[in_model])
     X[in_model] = model.shape[:, pos].T
     A = s[:, None, None] * R[:, :2]                                     # (K, 2, 3)
-    centroid = model.shape.mean(axis=1)
-    for j in np.flatnonzero(~in_model):
-        # Linear triangulation from the recorded poses, its depth along the newest view held
-        # weakly at the shape's centroid (a few frames that turn little barely fix it).
-        rows = seen[:, j]
-        M = np.vstack([A[rows].reshape(-1, 3), 0.1 * s[-1] * R[-1, 2]])
-        b = np.append((tracks[rows, j] - c[rows]).reshape(-1), 0.1 * s[-1] * R[-1, 2] @ centroid)
-        X[j] = np.linalg.lstsq(M, b, rcond=None)[0]
+    new = ~in_model
+    if new.any():
+        # Linear triangulation from the recorded poses (eq. 4 solved for one column of S), its
+        # depth along the newest view held weakly at the shape's centroid: a few frames that
+        # turn little barely fix it.
+        G, b = _point_normals(A, c, tracks[:, new], seen[:, new])
+        p = 0.1 * s[-1] * R[-1, 2]
+        X[new] = np.linalg.solve(G + np.outer(p, p), (b + p * (p @ model.shape.mean(axis=1)))[..., None])[..., 0]
     fr, pi = np.nonzero(seen)
     gaps = None
     if frame_period:
@@ -207,14 +218,16 @@ def adjust_kept_frames(model, ids, tracks, fixed_scale=False, iterations=3, min_
     if not (np.all(np.isfinite(R)) and np.all(np.isfinite(X)) and np.all(s > 0)):
         return None
     model.frames = [(f[0], R[k], float(s[k]), c[k]) for k, f in enumerate(model.frames)]
+    # The tests for joining the shape, on the adjusted frames: the singular values of a
+    # point's stacked s R[:2] are the square roots of its normal matrix's eigenvalues.
     A = s[:, None, None] * R[:, :2]
-    accept = np.zeros(ids.size, bool)
-    for j in np.flatnonzero(~fixed & (seen.sum(axis=0) >= min_frames)):
-        rows = seen[:, j]
-        M = A[rows].reshape(-1, 3)
-        sv = np.linalg.svd(M, compute_uv=False)
-        r = M @ X[j] + c[rows].reshape(-1) - tracks[rows, j].reshape(-1)
-        accept[j] = sv[2] >= min_turn * sv[0] and np.sqrt(np.mean(r ** 2)) <= max_rms
+    G, _ = _point_normals(A, c, tracks, seen)
+    ev = np.linalg.eigvalsh(G)
+    turn_ok = ev[:, 0] >= min_turn ** 2 * ev[:, 2]
+    resid = np.einsum('kab,nb->kna', A, X) + c[:, None] - tracks                # (K, n, 2)
+    n_seen = seen.sum(axis=0)
+    rms = np.sqrt(np.where(seen[..., None], resid ** 2, 0.0).sum(axis=(0, 2)) / np.maximum(2 * n_seen, 1))
+    accept = ~fixed & (n_seen >= min_frames) & turn_ok & (rms <= max_rms)
     # Points in the model that no longer pass stay where they were.
     update = accept & in_model
     model.shape[:, np.searchsorted(model.ids, ids[update])] = X[update].T
