@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ms_ros.core import ksubspaces, subspace
+from ms_ros.core import epipolar, ksubspaces, subspace
 from ms_ros.core.anchored_adjustment import adjust_kept_frames
 from ms_ros.core.association import ObjectAssociator
 from ms_ros.core.fit_process import FitProcess
@@ -387,7 +387,7 @@ class OnlineSegmenter:
                  camera_model='weak-perspective', warm_start=True, order_gain=3.0,
                  order_persistence=5, order_min_fraction=0.03, order_silhouette_drop=0.25,
                  order_coherence=2.0, order_noise_floor=0.3, order_split_ratio=3.0, order_split_gate=3.0,
-                 pose_history=60, pose_accel_std=0.0):
+                 pose_history=60, pose_accel_std=0.0, epipolar_check=None):
         if int(min_frames) < 2 or int(min_frames) > int(F):
             raise ValueError(f'min_frames must lie in [2, F={F}], got {min_frames}')
         if int(min_track_frames) < 2 or int(min_track_frames) > int(F):
@@ -432,6 +432,8 @@ class OnlineSegmenter:
         # by the depth variation, to first order along one more direction, so it is segmented in
         # 4-D affine subspaces (sim's d) and posed as weak perspective, the nearest affine model.
         self._pose_camera = 'weak-perspective' if camera_model == 'perspective' else camera_model
+        # Under perspective the window's labels are checked on the exact two-view geometry.
+        self.epipolar_check = (camera_model == 'perspective') if epipolar_check is None else bool(epipolar_check)
         # Published rotations per object id, to chain each window's gauge onto the last ones.
         # pose_accel_std > 0: each published rotation passes through a constant-angular-velocity
         # filter weighing the frame's information by direction (rotation_filter), allowing that
@@ -682,6 +684,8 @@ class OnlineSegmenter:
         labels, self._rank, self._segment_seconds = outcome[:3]
         if len(outcome) > 3 and outcome[3] and self.n_objects is None:
             labels = self._consistent_order(labels, outcome[3], ids_sel, T)
+        if self.epipolar_check:
+            labels = self._epipolar_labels(ids_sel, labels)
         before = set(self._member_obj.tolist())
         fitted_obj = self.associator.update(ids_sel, labels)
         fitted_obj = self._rejoin_hidden(ids_sel, fitted_obj, before, held_ids, held_obj, T)
@@ -698,6 +702,18 @@ class OnlineSegmenter:
         self._object_peak = {o: n for o, n in self._object_peak.items() if o in current}
         self._fit_frames = T
         return True
+
+    def _epipolar_tracks(self, ids):
+        """(whole-window trajectories (n, N, 2), pixel sigma (N,)) of the given ids."""
+        sigma = self.window.sigma[np.searchsorted(self.window.ids, ids)]
+        # (Floored at the noise floor: a tracker's sigma below half a pixel is optimistic.)
+        sigma = np.maximum(np.where(np.isfinite(sigma), sigma, self.noise_floor), self.noise_floor)
+        return self.window.trajectories(ids), sigma
+
+    def _epipolar_labels(self, ids_sel, labels):
+        """The fit's labels with the features their group's epipolar geometry over the whole
+        window rejects moved to the group that accepts them (ms_ros.core.epipolar)."""
+        return epipolar.reassign(*self._epipolar_tracks(ids_sel), labels)
 
     def _rejoin_hidden(self, ids_sel, fitted_obj, before, held_ids, held_obj, T):
         """Object ids of a fit, where a new object is a held one coming back: it takes the held id.
@@ -754,7 +770,7 @@ class OnlineSegmenter:
             held[np.flatnonzero(in_view)[np.isin(prev, vanishing)]] = True
         return held
 
-    def _window_order(self, orders, N, T, allow_one=False):
+    def _window_order(self, orders, N, T, allow_one=False, tracks=None):
         """(object count this window supports, whether the evidence is strong).
 
         Going from k to k+1 objects must lower the total squared distance to the subspaces by
@@ -790,7 +806,11 @@ class OnlineSegmenter:
                 # tracks (occlusion edges, drifting corners) does not, however much it gains.
                 valid = valid and groups.max() <= self.order_coherence * floor
             checked[k] = raw[k]
-            if self._mismatch_split(orders[k], orders[k + 1], raw[k] * 4.0 * max(floor, 1e-12), floor):
+            if tracks is not None and self._one_body_split(orders[k][0], orders[k + 1][0], tracks):
+                # The exact two-view geometry says one rigid body: no object, however early.
+                raw[k] = checked[k] = min(raw[k], 0.0)
+                valid = False
+            elif self._mismatch_split(orders[k], orders[k + 1], raw[k] * 4.0 * max(floor, 1e-12), floor):
                 # Model mismatch rather than an object: it neither adds nor keeps one once the
                 # order has settled (during the first frames of a model the window decides).
                 checked[k] = min(raw[k], 0.0)
@@ -810,6 +830,20 @@ class OnlineSegmenter:
             # Objects added on strong evidence are kept on the plain residual gain (below).
             self._confirmed = max(self._confirmed, k)
         return k, strong, gains, raw, checked
+
+    def _one_body_split(self, coarse, fine, tracks):
+        """Whether the fine labelling splits a coarse group that its epipolar geometry shows to be
+        one rigid body (ms_ros.core.epipolar.one_body; tracks: whole-window trajectories and
+        sigma of the fit's features). Under perspective the affine model's misfit splits near
+        bodies; the exact geometry does not."""
+        k = int(fine.max()) + 1
+        if k < 3 or int(coarse.max()) + 2 != k:
+            return False              # (one coarse group has no other to give the test power)
+        parent, _ = _split_parent(coarse, fine, k)
+        if parent is None:
+            return False
+        others = [coarse == g for g in np.unique(coarse[coarse >= 0]) if g != parent]
+        return bool(epipolar.one_body(*tracks, coarse == parent, others))
 
     def _mismatch_split(self, coarse, fine, drop, floor):
         """Whether going from the coarse to the fine labelling splits a body only as model mismatch does.
@@ -859,8 +893,9 @@ class OnlineSegmenter:
         n_fit = int(np.unique(labels[labels >= 0]).size)
         in_view = self._objects_in_view(feature_ids) if self._order is not None else 0
         allow_one = self._order is not None and (self._order == 1 or in_view < self._order)
+        tracks = self._epipolar_tracks(feature_ids) if self.epipolar_check and n_fit > 1 else None
         k_w, strong, gains, raw, checked = ((n_fit, False, {}, {}, {}) if n_fit <= 1
-                                            else self._window_order(orders, N, T, allow_one))
+                                            else self._window_order(orders, N, T, allow_one, tracks))
         if self._order is not None and n_fit > k_w and (k_w > 1 or not allow_one
                                                          or raw.get(1, np.inf) >= self.order_gain):
             # The batch segmenter's own choice (subspace silhouette and residual ratio) is

@@ -1,0 +1,175 @@
+"""Epipolar check of a window's labels under a perspective camera.
+
+The affine subspaces of the segmenter (Costeira & Kanade eq. 1, Vidal & Ma's affine
+model) are only approximate under strong perspective: close to the camera a part of one
+body can fit another body's subspace better than its own. The epipolar constraint
+x_b^T F x_a = 0 of two views holds exactly for every point of one rigid body under a
+pinhole camera, whatever its depth, so it tells such features apart over the window's
+widest frame pairs, where the affine fit used only the span all its tracks share.
+
+Each group's fundamental matrix per frame pair comes from OpenCV's RANSAC (robust to the
+few wrong members it is meant to find); a feature's cost under a group is its Sampson
+distance, in units of its tracker sigma squared, averaged over the pairs it was seen in.
+A feature moves only when its own group's geometry rejects it and another group's accepts
+it; a group's geometry may be degenerate (one face of a box is a plane, whose F is not
+determined), so the features it rejects are tried once more against each group's F refitted
+with them.
+"""
+import cv2
+import numpy as np
+
+# Fewest points of a group seen in both frames of a pair to fit its F (8-point RANSAC).
+MIN_POINTS = 15
+# Sampson distance, in sigma^2 per pair, up to which a group's geometry accepts a feature
+# (3 sigma of a one-equation residual).
+ACCEPT = 9.0
+# A rejected feature moves to a group whose cost is this many times lower than its own.
+RATIO = 4.0
+# Pixel threshold of RANSAC's inliers (about 3 tracker sigmas).
+RANSAC_PX = 1.5
+# Fewest frames between the two views of a pair: shorter baselines leave F undetermined.
+MIN_BASELINE = 4
+# one_body: the share of a group one F must accept, and how many times the acceptance bound
+# another group's geometry must cost it for the window to tell bodies apart.
+RIGID_SHARE = 0.9
+POWER = 10.0
+
+
+def frame_pairs(n):
+    """Pairs (a, b) of window frames with wide baselines: the newest frame against the oldest
+    and two intermediate ones, and the oldest against the middle."""
+    b = n - 1
+    pairs = {(0, b), (n // 3, b), (2 * n // 3, b), (0, n // 2)}
+    return sorted((a, c) for a, c in pairs if c - a >= MIN_BASELINE)
+
+
+def sampson_distance(F, x1, x2):
+    """Squared Sampson distance (px^2) of correspondences x1 -> x2 (N x 2) to x2^T F x1 = 0."""
+    h1 = np.column_stack([x1, np.ones(len(x1))])
+    h2 = np.column_stack([x2, np.ones(len(x2))])
+    Fx1 = h1 @ F.T
+    Ftx2 = h2 @ F
+    num = np.sum(h2 * Fx1, axis=1) ** 2
+    den = Fx1[:, 0] ** 2 + Fx1[:, 1] ** 2 + Ftx2[:, 0] ** 2 + Ftx2[:, 1] ** 2
+    return num / np.maximum(den, 1e-12)
+
+
+def _fundamental(x1, x2):
+    if len(x1) < MIN_POINTS:
+        return None
+    F, _ = cv2.findFundamentalMat(x1, x2, cv2.FM_RANSAC, RANSAC_PX, 0.999, 2000)
+    return F if F is not None and F.shape == (3, 3) else None
+
+
+def epipolar_costs(X, member_sets, sigma):
+    """(G, N) mean Sampson distance / sigma^2 of every track under each member set's geometry.
+
+    X: (n, N, 2) window trajectories, NaN where unseen; member_sets: G boolean (N,) masks;
+    sigma: (N,) pixel std. A pair counts only when every set can fit its F there; NaN for a
+    track seen in no such pair.
+    """
+    seen = np.isfinite(X).all(axis=2)
+    cost = np.zeros((len(member_sets), X.shape[1]))
+    count = np.zeros(X.shape[1])
+    for a, b in frame_pairs(X.shape[0]):
+        both = seen[a] & seen[b]
+        Fs = [_fundamental(X[a, m & both], X[b, m & both]) for m in member_sets]
+        if any(F is None for F in Fs):
+            continue
+        for j, F in enumerate(Fs):
+            cost[j, both] += sampson_distance(F, X[a, both], X[b, both])
+        count += both
+    with np.errstate(invalid='ignore', divide='ignore'):
+        return cost / (count * sigma ** 2)[None, :]
+
+
+def reassign(X, sigma, labels, rounds=3):
+    """Labels (-1 = none, kept) with the features their group's epipolar geometry rejects moved
+    to the group that accepts them (module docstring). X: (n, N, 2); sigma: (N,) px."""
+    labels = np.asarray(labels).copy()
+    for _ in range(rounds):
+        objs = np.unique(labels[labels >= 0])
+        if objs.size < 2:
+            break
+        cost = epipolar_costs(X, [labels == o for o in objs], sigma)
+        cols = np.arange(labels.size)
+        own_row = np.searchsorted(objs, np.maximum(labels, objs[0]))
+        own = np.where(labels >= 0, cost[own_row, cols], np.nan)
+        rejected = (labels >= 0) & (own > ACCEPT)      # (NaN compares False: unseen stays)
+        if not rejected.any():
+            break
+        new = labels.copy()
+        _move(new, rejected, cost, own, objs, labels)
+        # Left over: a group's F may be undetermined (a plane); refit each with the rest.
+        left = rejected & (new == labels)
+        if left.any():
+            cost2 = epipolar_costs(X, [(labels == o) | (left & (labels != o)) for o in objs], sigma)
+            _move(new, left, cost2, own, objs, labels)
+        if np.array_equal(new, labels):
+            break
+        labels = new
+    return labels
+
+
+def _move(new, which, cost, own, objs, labels):
+    """Move the features `which` to the other group of lowest cost that accepts them."""
+    for i in np.flatnonzero(which):
+        c = np.where(objs == labels[i], np.inf, cost[:, i])
+        c = np.where(np.isfinite(c), c, np.inf)
+        j = int(np.argmin(c))
+        if c[j] <= ACCEPT and c[j] * RATIO < own[i]:
+            new[i] = objs[j]
+
+
+def one_body(X, sigma, group, others):
+    """True when the tracks of `group` (mask over X's columns) are one rigid body by their
+    epipolar geometry: one F accepts RIGID_SHARE of them, while the test has power in this
+    window (the geometry of some other group, `others`: masks, costs them POWER times the
+    acceptance bound), and their motion is not a translation (below). None otherwise: over
+    short spans or slow motions one F fits two bodies as well, and a group that one F does
+    not explain may still be one body with broken tracks; both are left to the affine tests.
+    """
+    if not others:
+        return None
+    cost = epipolar_costs(X, [group] + list(others), sigma)
+    seen = group & np.isfinite(cost[0])
+    if np.count_nonzero(seen) < MIN_POINTS:
+        return None
+    if not any(np.median(c[seen]) >= POWER * ACCEPT for c in cost[1:] if np.isfinite(c[seen]).all()):
+        return None
+    if np.mean(cost[0, seen] <= ACCEPT) < RIGID_SHARE:
+        return None                    # (two bodies, or only broken tracks: the affine tests say)
+    # Bodies translating along one direction share one F (its epipole the focus of expansion)
+    # however their speeds differ: a group that moves so is left to the affine tests.
+    shift = translation_costs(X, sigma, group)
+    return None if np.mean(shift[seen] <= ACCEPT) >= RIGID_SHARE else True
+
+
+def _homogeneous(x):
+    return np.column_stack([x, np.ones(len(x))])
+
+
+def translation_costs(X, sigma, group):
+    """(N,) like epipolar_costs, under the pure-translation geometry of `group`: F = [e]x, the
+    skew-symmetric F of a body translating before one camera (Hartley & Zisserman 9.3.1), e
+    fitted by least squares to the group's x_b^T [e]x x_a = e . (x_a x x_b) = 0, then refitted
+    on its best 80 % so that a few wrong members do not set it. NaN where unseen."""
+    seen = np.isfinite(X).all(axis=2)
+    cost = np.zeros(X.shape[1])
+    count = np.zeros(X.shape[1])
+    for a, b in frame_pairs(X.shape[0]):
+        both = seen[a] & seen[b]
+        m = both & group
+        if np.count_nonzero(m) < MIN_POINTS:
+            continue
+        rows = np.cross(_homogeneous(X[a, m]), _homogeneous(X[b, m]))
+        keep = np.ones(len(rows), bool)
+        for _ in range(2):
+            e = np.linalg.svd(rows[keep], full_matrices=False)[2][-1]
+            F = np.array([[0.0, -e[2], e[1]], [e[2], 0.0, -e[0]], [-e[1], e[0], 0.0]])
+            d = sampson_distance(F, X[a, m], X[b, m])
+            keep = d <= np.percentile(d, 80)
+        cost[both] += sampson_distance(F, X[a, both], X[b, both])
+        count += both
+    with np.errstate(invalid='ignore', divide='ignore'):
+        return cost / (count * sigma ** 2)
