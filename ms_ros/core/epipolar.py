@@ -45,8 +45,8 @@ def frame_pairs(n):
 
 def sampson_distance(F, x1, x2):
     """Squared Sampson distance (px^2) of correspondences x1 -> x2 (N x 2) to x2^T F x1 = 0."""
-    h1 = np.column_stack([x1, np.ones(len(x1))])
-    h2 = np.column_stack([x2, np.ones(len(x2))])
+    h1 = _homogeneous(x1)
+    h2 = _homogeneous(x2)
     Fx1 = h1 @ F.T
     Ftx2 = h2 @ F
     num = np.sum(h2 * Fx1, axis=1) ** 2
@@ -54,61 +54,124 @@ def sampson_distance(F, x1, x2):
     return num / np.maximum(den, 1e-12)
 
 
-def _fundamental(x1, x2):
-    if len(x1) < MIN_POINTS:
-        return None
-    F, _ = cv2.findFundamentalMat(x1, x2, cv2.FM_RANSAC, RANSAC_PX, 0.999, 2000)
-    return F if F is not None and F.shape == (3, 3) else None
+def _homogeneous(x):
+    return np.column_stack([x, np.ones(len(x))])
 
 
-def epipolar_costs(X, member_sets, sigma):
-    """(G, N) mean Sampson distance / sigma^2 of every track under each member set's geometry.
+class WindowGeometry:
+    """The epipolar tests of one window: X (n, N, 2) trajectories, NaN where unseen, and
+    sigma (N,) pixel std. Each group's F per frame pair is fitted once (RANSAC) and cached
+    by its member set, as the candidate labellings of one fit share most groups."""
 
-    X: (n, N, 2) window trajectories, NaN where unseen; member_sets: G boolean (N,) masks;
-    sigma: (N,) pixel std. A pair counts only when every set can fit its F there; NaN for a
-    track seen in no such pair.
-    """
-    seen = np.isfinite(X).all(axis=2)
-    cost = np.zeros((len(member_sets), X.shape[1]))
-    count = np.zeros(X.shape[1])
-    for a, b in frame_pairs(X.shape[0]):
-        both = seen[a] & seen[b]
-        Fs = [_fundamental(X[a, m & both], X[b, m & both]) for m in member_sets]
-        if any(F is None for F in Fs):
-            continue
-        for j, F in enumerate(Fs):
-            cost[j, both] += sampson_distance(F, X[a, both], X[b, both])
-        count += both
-    with np.errstate(invalid='ignore', divide='ignore'):
-        return cost / (count * sigma ** 2)[None, :]
+    def __init__(self, X, sigma):
+        self.X = np.asarray(X, np.float64)
+        self.sigma = np.asarray(sigma, np.float64)
+        self.seen = np.isfinite(self.X).all(axis=2)
+        self.pairs = frame_pairs(self.X.shape[0])
+        self._fits = {}
 
+    def _fundamental(self, pair, members):
+        a, b = pair
+        m = members & self.seen[a] & self.seen[b]
+        key = (pair, np.packbits(m).tobytes())
+        if key not in self._fits:
+            F = None
+            if np.count_nonzero(m) >= MIN_POINTS:
+                F, _ = cv2.findFundamentalMat(self.X[a, m], self.X[b, m], cv2.FM_RANSAC,
+                                              RANSAC_PX, 0.999, 2000)
+            self._fits[key] = F if F is not None and F.shape == (3, 3) else None
+        return self._fits[key]
 
-def reassign(X, sigma, labels, rounds=3):
-    """Labels (-1 = none, kept) with the features their group's epipolar geometry rejects moved
-    to the group that accepts them (module docstring). X: (n, N, 2); sigma: (N,) px."""
-    labels = np.asarray(labels).copy()
-    for _ in range(rounds):
-        objs = np.unique(labels[labels >= 0])
-        if objs.size < 2:
-            break
-        cost = epipolar_costs(X, [labels == o for o in objs], sigma)
-        cols = np.arange(labels.size)
-        own_row = np.searchsorted(objs, np.maximum(labels, objs[0]))
-        own = np.where(labels >= 0, cost[own_row, cols], np.nan)
-        rejected = (labels >= 0) & (own > ACCEPT)      # (NaN compares False: unseen stays)
-        if not rejected.any():
-            break
-        new = labels.copy()
-        _move(new, rejected, cost, own, objs, labels)
-        # Left over: a group's F may be undetermined (a plane); refit each with the rest.
-        left = rejected & (new == labels)
-        if left.any():
-            cost2 = epipolar_costs(X, [(labels == o) | (left & (labels != o)) for o in objs], sigma)
-            _move(new, left, cost2, own, objs, labels)
-        if np.array_equal(new, labels):
-            break
-        labels = new
-    return labels
+    def costs(self, member_sets):
+        """(G, N) mean Sampson distance / sigma^2 of every track under each member set's geometry,
+        over the pairs where every set can fit its F; NaN for a track seen in no such pair."""
+        cost = np.zeros((len(member_sets), self.X.shape[1]))
+        count = np.zeros(self.X.shape[1])
+        for pair in self.pairs:
+            Fs = [self._fundamental(pair, m) for m in member_sets]
+            if any(F is None for F in Fs):
+                continue
+            a, b = pair
+            both = self.seen[a] & self.seen[b]
+            for j, F in enumerate(Fs):
+                cost[j, both] += sampson_distance(F, self.X[a, both], self.X[b, both])
+            count += both
+        with np.errstate(invalid='ignore', divide='ignore'):
+            return cost / (count * self.sigma ** 2)[None, :]
+
+    def reassign(self, labels, rounds=3):
+        """Labels (-1 = none, kept) with the features their group's geometry rejects moved to the
+        group that accepts them (module docstring)."""
+        labels = np.asarray(labels).copy()
+        for _ in range(rounds):
+            objs = np.unique(labels[labels >= 0])
+            if objs.size < 2:
+                break
+            cost = self.costs([labels == o for o in objs])
+            own_row = np.searchsorted(objs, np.maximum(labels, objs[0]))
+            own = np.where(labels >= 0, cost[own_row, np.arange(labels.size)], np.nan)
+            rejected = (labels >= 0) & (own > ACCEPT)      # (NaN compares False: unseen stays)
+            if not rejected.any():
+                break
+            new = labels.copy()
+            _move(new, rejected, cost, own, objs, labels)
+            # Left over: a group's F may be undetermined (a plane); refit each with the rest.
+            left = rejected & (new == labels)
+            if left.any():
+                _move(new, left, self.costs([(labels == o) | (left & (labels != o)) for o in objs]),
+                      own, objs, labels)
+            if np.array_equal(new, labels):
+                break
+            labels = new
+        return labels
+
+    def one_body(self, group, others):
+        """True when the tracks of `group` (mask over X's columns) are one rigid body by their
+        epipolar geometry: one F accepts RIGID_SHARE of them, while the test has power in this
+        window (the geometry of some other group, `others`: masks, costs them POWER times the
+        acceptance bound), and their motion is not a translation (below). None otherwise: over
+        short spans or slow motions one F fits two bodies as well, and a group that one F does
+        not explain may still be one body with broken tracks; both are left to the affine tests.
+        """
+        if not others:
+            return None
+        cost = self.costs([group] + list(others))
+        seen = group & np.isfinite(cost[0])
+        if np.count_nonzero(seen) < MIN_POINTS:
+            return None
+        if not any(np.median(c[seen]) >= POWER * ACCEPT for c in cost[1:]):
+            return None
+        if np.mean(cost[0, seen] <= ACCEPT) < RIGID_SHARE:
+            return None                    # (two bodies, or only broken tracks: the affine tests say)
+        # Bodies translating along one direction share one F (its epipole the focus of
+        # expansion) however their speeds differ: a group that moves so is left to the affine tests.
+        shift = self.translation_costs(group)
+        return None if np.mean(shift[seen] <= ACCEPT) >= RIGID_SHARE else True
+
+    def translation_costs(self, group):
+        """(N,) as costs(), under the pure-translation geometry of `group`: F = [e]x, the
+        skew-symmetric F of a body translating before one camera (Hartley & Zisserman 9.3.1),
+        e fitted by least squares to the group's x_b^T [e]x x_a = e . (x_a x x_b) = 0, then
+        refitted on its best 80 % so that a few wrong members do not set it."""
+        X = self.X
+        cost = np.zeros(X.shape[1])
+        count = np.zeros(X.shape[1])
+        for a, b in self.pairs:
+            both = self.seen[a] & self.seen[b]
+            m = both & group
+            if np.count_nonzero(m) < MIN_POINTS:
+                continue
+            rows = np.cross(_homogeneous(X[a, m]), _homogeneous(X[b, m]))
+            keep = np.ones(len(rows), bool)
+            for _ in range(2):
+                e = np.linalg.svd(rows[keep], full_matrices=False)[2][-1]
+                F = np.array([[0.0, -e[2], e[1]], [e[2], 0.0, -e[0]], [-e[1], e[0], 0.0]])
+                d = sampson_distance(F, X[a, m], X[b, m])
+                keep = d <= np.percentile(d, 80)
+            cost[both] += sampson_distance(F, X[a, both], X[b, both])
+            count += both
+        with np.errstate(invalid='ignore', divide='ignore'):
+            return cost / (count * self.sigma ** 2)
 
 
 def _move(new, which, cost, own, objs, labels):
@@ -119,57 +182,3 @@ def _move(new, which, cost, own, objs, labels):
         j = int(np.argmin(c))
         if c[j] <= ACCEPT and c[j] * RATIO < own[i]:
             new[i] = objs[j]
-
-
-def one_body(X, sigma, group, others):
-    """True when the tracks of `group` (mask over X's columns) are one rigid body by their
-    epipolar geometry: one F accepts RIGID_SHARE of them, while the test has power in this
-    window (the geometry of some other group, `others`: masks, costs them POWER times the
-    acceptance bound), and their motion is not a translation (below). None otherwise: over
-    short spans or slow motions one F fits two bodies as well, and a group that one F does
-    not explain may still be one body with broken tracks; both are left to the affine tests.
-    """
-    if not others:
-        return None
-    cost = epipolar_costs(X, [group] + list(others), sigma)
-    seen = group & np.isfinite(cost[0])
-    if np.count_nonzero(seen) < MIN_POINTS:
-        return None
-    if not any(np.median(c[seen]) >= POWER * ACCEPT for c in cost[1:] if np.isfinite(c[seen]).all()):
-        return None
-    if np.mean(cost[0, seen] <= ACCEPT) < RIGID_SHARE:
-        return None                    # (two bodies, or only broken tracks: the affine tests say)
-    # Bodies translating along one direction share one F (its epipole the focus of expansion)
-    # however their speeds differ: a group that moves so is left to the affine tests.
-    shift = translation_costs(X, sigma, group)
-    return None if np.mean(shift[seen] <= ACCEPT) >= RIGID_SHARE else True
-
-
-def _homogeneous(x):
-    return np.column_stack([x, np.ones(len(x))])
-
-
-def translation_costs(X, sigma, group):
-    """(N,) like epipolar_costs, under the pure-translation geometry of `group`: F = [e]x, the
-    skew-symmetric F of a body translating before one camera (Hartley & Zisserman 9.3.1), e
-    fitted by least squares to the group's x_b^T [e]x x_a = e . (x_a x x_b) = 0, then refitted
-    on its best 80 % so that a few wrong members do not set it. NaN where unseen."""
-    seen = np.isfinite(X).all(axis=2)
-    cost = np.zeros(X.shape[1])
-    count = np.zeros(X.shape[1])
-    for a, b in frame_pairs(X.shape[0]):
-        both = seen[a] & seen[b]
-        m = both & group
-        if np.count_nonzero(m) < MIN_POINTS:
-            continue
-        rows = np.cross(_homogeneous(X[a, m]), _homogeneous(X[b, m]))
-        keep = np.ones(len(rows), bool)
-        for _ in range(2):
-            e = np.linalg.svd(rows[keep], full_matrices=False)[2][-1]
-            F = np.array([[0.0, -e[2], e[1]], [e[2], 0.0, -e[0]], [-e[1], e[0], 0.0]])
-            d = sampson_distance(F, X[a, m], X[b, m])
-            keep = d <= np.percentile(d, 80)
-        cost[both] += sampson_distance(F, X[a, both], X[b, both])
-        count += both
-    with np.errstate(invalid='ignore', divide='ignore'):
-        return cost / (count * sigma ** 2)

@@ -69,10 +69,14 @@ def _nan_sigma(sigma):
 BACKGROUND_MODES = (False, True, None, 'off', 'thread', 'process')
 
 
-def _fit(factory, params, Xs, sigma, warm=None):
-    """(labels, rank, seconds) of one batch segmentation, or the exception it raised.
+def _fit(factory, params, Xs, sigma, warm=None, tracks=None):
+    """(labels, rank, seconds, order candidates, rigid splits, candidates checked) of one batch
+    segmentation, or the exception it raised.
 
-    warm: extra fit() arguments of a warm start (init_labels, init_rank; sim only)."""
+    warm: extra fit() arguments of a warm start (init_labels, init_rank; sim only). tracks:
+    ((whole-window trajectories, pixel sigma) of the fitted features, candidate counts to
+    check) for the epipolar check (perspective; _epipolar_outcome), else None: no rigid
+    splits ({}), nothing checked (None)."""
     t0 = time.perf_counter()
     try:
         seg = factory(**params)
@@ -80,11 +84,51 @@ def _fit(factory, params, Xs, sigma, warm=None):
         W = np.concatenate([Xs[..., 0], Xs[..., 1]], axis=0)          # 2T x N, eq. 1
         labels = np.asarray(seg.labels_, np.int64)
         d = int(params.get('d', 3))                  # the fit's affine subspace dimension
-        return (_refined(W, labels, int(labels.max()) + 1 if labels.size else 0, d),
-                getattr(seg, 'rank_', None), time.perf_counter() - t0,
-                _order_candidates(seg, W, sigma, d, warm_k=_warm_objects(warm)))
+        labels = _refined(W, labels, int(labels.max()) + 1 if labels.size else 0, d)
+        orders = _order_candidates(seg, W, sigma, d, warm_k=_warm_objects(warm))
+        rigid, checked = {}, None
+        if tracks is not None:
+            labels, orders, rigid, checked = _epipolar_outcome(labels, orders, *tracks)
+        return labels, getattr(seg, 'rank_', None), time.perf_counter() - t0, orders, rigid, checked
     except (ValueError, ArithmeticError, np.linalg.LinAlgError, RuntimeError) as exc:
         return exc
+
+
+def _epipolar_outcome(labels, orders, tracks, near=None):
+    """A fit's labels and order candidates checked on the exact two-view geometry
+    (epipolar.WindowGeometry.reassign), {k: whether going from k to k + 1 objects splits a
+    group that is one rigid body by it} (_one_body_split), and the candidate counts checked:
+    those in `near` (the online order and its neighbours; None: all), as the order moves by
+    one object at a time. Runs with the fit (in its worker)."""
+    geometry = epipolar.WindowGeometry(*tracks)
+    labels = geometry.reassign(labels)
+    rigid, done = {}, set()
+    if orders:
+        counts = sorted(k for k in orders if k != 'noise')
+        for k in counts:
+            if k + 1 in orders:
+                rigid[k] = _one_body_split(orders[k][0], orders[k + 1][0], geometry)
+        orders = dict(orders)
+        for k in counts:
+            if near is None or k in near:
+                orders[k] = (geometry.reassign(orders[k][0]),) + tuple(orders[k][1:])
+                done.add(k)
+    return labels, orders, rigid, done
+
+
+def _one_body_split(coarse, fine, geometry):
+    """Whether the fine labelling splits a coarse group that its epipolar geometry shows to be
+    one rigid body (epipolar.WindowGeometry.one_body, over the fit's features). Under perspective the affine model's misfit splits near bodies;
+    the exact geometry does not. Never for a split of one group: no other group gives the test
+    its power."""
+    k = int(fine.max()) + 1 if fine.size else 0
+    if k < 3 or int(coarse.max()) + 2 != k:
+        return False
+    parent, _ = _split_parent(coarse, fine, k)
+    if parent is None:
+        return False
+    others = [coarse == g for g in np.unique(coarse[coarse >= 0]) if g != parent]
+    return bool(geometry.one_body(coarse == parent, others))
 
 
 def _refined(W, labels, k, d=3):
@@ -269,8 +313,8 @@ def _split_gains(W, labels, k, d=3, n_iter=3, groups=None):
     return out
 
 
-def _fit_by_name(method, params, Xs, sigma, warm=None):
-    return _fit(lambda **p: make_segmenter(method, **p), params, Xs, sigma, warm)
+def _fit_by_name(method, params, Xs, sigma, warm=None, tracks=None):
+    return _fit(lambda **p: make_segmenter(method, **p), params, Xs, sigma, warm, tracks)
 
 
 def _prime_method(method):
@@ -615,7 +659,8 @@ class OnlineSegmenter:
         if np.count_nonzero(sel) < 2 * _MIN_MEMBERS:
             return False
         self._since_run = 0
-        job = (X[-T:, sel].copy(), _nan_sigma(self.window.sigma[sel]), self._warm_start(win_ids[sel]))
+        job = (X[-T:, sel].copy(), _nan_sigma(self.window.sigma[sel]), self._warm_start(win_ids[sel]),
+               self._epipolar_job(X[:, sel], self.window.sigma[sel]))
         meta = (win_ids[sel], T, self._generation, win_ids[held], self._member_labels(win_ids[held]))
         if self.background != 'off' and (self._member_ids.size or early):
             # (Else the first fit runs in line: until it there is no model to label frames with.)
@@ -630,11 +675,11 @@ class OnlineSegmenter:
             params.setdefault('d', 4)
         return params
 
-    def _job(self, Xs, sigma, warm=None):
+    def _job(self, Xs, sigma, warm=None, tracks=None):
         """Callable and arguments of one fit for the executor (picklable in process mode)."""
         if self.background == 'process':
-            return _fit_by_name, self.method, self._params(), Xs, sigma, warm
-        return _fit, self._factory, self._params(), Xs, sigma, warm
+            return _fit_by_name, self.method, self._params(), Xs, sigma, warm, tracks
+        return _fit, self._factory, self._params(), Xs, sigma, warm, tracks
 
     def _warm_start(self, feature_ids):
         """fit() arguments from the last model (previous labels and rank), or None.
@@ -683,9 +728,14 @@ class OnlineSegmenter:
             return False
         labels, self._rank, self._segment_seconds = outcome[:3]
         if len(outcome) > 3 and outcome[3] and self.n_objects is None:
-            labels = self._consistent_order(labels, outcome[3], ids_sel, T)
-        if self.epipolar_check:
-            labels = self._epipolar_labels(ids_sel, labels)
+            rigid, checked = (outcome[4], outcome[5]) if len(outcome) > 5 else ({}, None)
+            n_fit = int(np.unique(labels[labels >= 0]).size)
+            labels = self._consistent_order(labels, outcome[3], ids_sel, T, rigid)
+            if checked is not None and self._order != n_fit and self._order not in checked:
+                # The order jumped past the candidates the worker checked (rare): check here.
+                X = self.window.trajectories(ids_sel)
+                sigma = self.window.sigma[np.searchsorted(self.window.ids, ids_sel)]
+                labels = epipolar.WindowGeometry(*self._epipolar_tracks(X, sigma)).reassign(labels)
         before = set(self._member_obj.tolist())
         fitted_obj = self.associator.update(ids_sel, labels)
         fitted_obj = self._rejoin_hidden(ids_sel, fitted_obj, before, held_ids, held_obj, T)
@@ -703,17 +753,18 @@ class OnlineSegmenter:
         self._fit_frames = T
         return True
 
-    def _epipolar_tracks(self, ids):
-        """(whole-window trajectories (n, N, 2), pixel sigma (N,)) of the given ids."""
-        sigma = self.window.sigma[np.searchsorted(self.window.ids, ids)]
+    def _epipolar_tracks(self, X, sigma):
+        """(whole-window trajectories (n, N, 2), pixel sigma (N,)) for the epipolar check."""
         # (Floored at the noise floor: a tracker's sigma below half a pixel is optimistic.)
         sigma = np.maximum(np.where(np.isfinite(sigma), sigma, self.noise_floor), self.noise_floor)
-        return self.window.trajectories(ids), sigma
+        return X.copy(), sigma
 
-    def _epipolar_labels(self, ids_sel, labels):
-        """The fit's labels with the features their group's epipolar geometry over the whole
-        window rejects moved to the group that accepts them (ms_ros.core.epipolar)."""
-        return epipolar.reassign(*self._epipolar_tracks(ids_sel), labels)
+    def _epipolar_job(self, X, sigma):
+        """The fit job's epipolar input (_fit's tracks), None when the check is off."""
+        if not self.epipolar_check:
+            return None
+        near = None if self._order is None else {self._order - 1, self._order, self._order + 1}
+        return self._epipolar_tracks(X, sigma), near
 
     def _rejoin_hidden(self, ids_sel, fitted_obj, before, held_ids, held_obj, T):
         """Object ids of a fit, where a new object is a held one coming back: it takes the held id.
@@ -770,7 +821,7 @@ class OnlineSegmenter:
             held[np.flatnonzero(in_view)[np.isin(prev, vanishing)]] = True
         return held
 
-    def _window_order(self, orders, N, T, allow_one=False, tracks=None):
+    def _window_order(self, orders, N, T, allow_one=False, rigid=None):
         """(object count this window supports, whether the evidence is strong).
 
         Going from k to k+1 objects must lower the total squared distance to the subspaces by
@@ -806,7 +857,7 @@ class OnlineSegmenter:
                 # tracks (occlusion edges, drifting corners) does not, however much it gains.
                 valid = valid and groups.max() <= self.order_coherence * floor
             checked[k] = raw[k]
-            if tracks is not None and self._one_body_split(orders[k][0], orders[k + 1][0], tracks):
+            if (rigid or {}).get(k):
                 # The exact two-view geometry says one rigid body: no object, however early.
                 raw[k] = checked[k] = min(raw[k], 0.0)
                 valid = False
@@ -830,20 +881,6 @@ class OnlineSegmenter:
             # Objects added on strong evidence are kept on the plain residual gain (below).
             self._confirmed = max(self._confirmed, k)
         return k, strong, gains, raw, checked
-
-    def _one_body_split(self, coarse, fine, tracks):
-        """Whether the fine labelling splits a coarse group that its epipolar geometry shows to be
-        one rigid body (ms_ros.core.epipolar.one_body; tracks: whole-window trajectories and
-        sigma of the fit's features). Under perspective the affine model's misfit splits near
-        bodies; the exact geometry does not."""
-        k = int(fine.max()) + 1
-        if k < 3 or int(coarse.max()) + 2 != k:
-            return False              # (one coarse group has no other to give the test power)
-        parent, _ = _split_parent(coarse, fine, k)
-        if parent is None:
-            return False
-        others = [coarse == g for g in np.unique(coarse[coarse >= 0]) if g != parent]
-        return bool(epipolar.one_body(*tracks, coarse == parent, others))
 
     def _mismatch_split(self, coarse, fine, drop, floor):
         """Whether going from the coarse to the fine labelling splits a body only as model mismatch does.
@@ -880,7 +917,7 @@ class OnlineSegmenter:
         counts = np.bincount(prev[prev >= 0]) if (prev >= 0).any() else np.zeros(0, np.int64)
         return int(np.count_nonzero(counts >= _MIN_MEMBERS))
 
-    def _consistent_order(self, labels, orders, feature_ids, T):
+    def _consistent_order(self, labels, orders, feature_ids, T, rigid=None):
         """Labels of the object count kept over time (hysteresis on the per-window model order).
 
         A change of the number of objects is adopted when successive fits keep asking for it
@@ -893,9 +930,8 @@ class OnlineSegmenter:
         n_fit = int(np.unique(labels[labels >= 0]).size)
         in_view = self._objects_in_view(feature_ids) if self._order is not None else 0
         allow_one = self._order is not None and (self._order == 1 or in_view < self._order)
-        tracks = self._epipolar_tracks(feature_ids) if self.epipolar_check and n_fit > 1 else None
         k_w, strong, gains, raw, checked = ((n_fit, False, {}, {}, {}) if n_fit <= 1
-                                            else self._window_order(orders, N, T, allow_one, tracks))
+                                            else self._window_order(orders, N, T, allow_one, rigid))
         if self._order is not None and n_fit > k_w and (k_w > 1 or not allow_one
                                                          or raw.get(1, np.inf) >= self.order_gain):
             # The batch segmenter's own choice (subspace silhouette and residual ratio) is
