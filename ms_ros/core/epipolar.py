@@ -13,7 +13,11 @@ distance, in units of its tracker sigma squared, averaged over the pairs it was 
 A feature moves only when its own group's geometry rejects it and another group's accepts
 it; a group's geometry may be degenerate (one face of a box is a plane, whose F is not
 determined), so the features it rejects are tried once more against each group's F refitted
-with them.
+with them. The online model order asks the same geometry whether a split group is one rigid
+body (WindowGeometry.one_body), which the affine misfit of a near body does not change.
+
+F and RANSAC are OpenCV's; the Sampson distance (Hartley & Zisserman eq. 11.9) and the
+group bookkeeping are written here, as no library reassigns features among several models.
 """
 import cv2
 import numpy as np
