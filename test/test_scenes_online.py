@@ -87,6 +87,18 @@ def test_a_perspective_camera_segments_close_ups_in_four_dimensional_subspaces()
         OnlineSegmenter(camera_model='pinhole')
 
 
+def test_the_epipolar_check_keeps_a_near_box_whole_and_its_features_with_it():
+    # Close-up seed 12: without the check a box is split into a third object over frames
+    # 16-24 and 40-43 (7.8 % wrong, measured); with it, the split fails the one-body test
+    # (one F explains the box, the other box's F rejects it) and the labels stay right (0.2 %).
+    checked, seg = replay('perspective-closeup', 12, frames=90, size=(640, 480), camera_model='perspective')
+    assert checked['misclassification'] <= 0.02, checked['misclassification']
+    assert checked['id_switches'] == 0 and seg.model_order == 2
+    plain, _ = replay('perspective-closeup', 12, frames=90, size=(640, 480), camera_model='perspective',
+                      epipolar_check=False)
+    assert plain['misclassification'] >= 0.05, plain['misclassification']
+
+
 @pytest.mark.parametrize('seed', [1, 4])
 def test_features_redetected_on_a_lost_track_keep_its_object_in_transparent_clouds(seed):
     # The three clouds overlap in the image, so a new feature's image neighbours say little
