@@ -112,3 +112,24 @@ def test_one_body_leaves_bodies_translating_alike_to_the_affine_tests():
     assert geometry.one_body((truth == 0) | (truth == 1), [truth == 2]) is None
     # While a turning body split in two is still one body.
     assert geometry.one_body(truth == 2, [truth == 0]) is True
+
+
+def test_the_node_parameter_and_the_config_files_choose_the_check():
+    import pathlib
+
+    import yaml
+
+    from ms_ros.nodes.segmentation_node import PARAMS, make_online_segmenter
+    values = {p.name: p.default for p in PARAMS}
+    assert values['epipolar_check'] == 'auto'
+    # auto: with the perspective camera model only.
+    assert make_online_segmenter(values).epipolar_check is False
+    assert make_online_segmenter({**values, 'camera_model': 'perspective'}).epipolar_check is True
+    assert make_online_segmenter({**values, 'epipolar_check': 'on'}).epipolar_check is True
+    assert make_online_segmenter({**values, 'camera_model': 'perspective', 'epipolar_check': 'off'}).epipolar_check is False
+    root = pathlib.Path(__file__).resolve().parents[1] / 'config'
+    for name in ('segmentation_node.yaml', 'pipeline.yaml'):
+        text = yaml.safe_load((root / name).read_text())
+        found = [v['ros__parameters']['epipolar_check'] for v in text.values()
+                 if 'epipolar_check' in v.get('ros__parameters', {})]
+        assert found == ['auto'], (name, found)

@@ -103,6 +103,8 @@ PARAMS = (
     Param('camera_model', 'weak-perspective', 'camera model: orthographic or weak-perspective (affine), or '
           'perspective (close-ups: 4-D subspaces per object, poses as weak perspective)',
           choices=('orthographic', 'weak-perspective', 'perspective')),
+    Param('epipolar_check', 'auto', "check each fit's labels on the two-view epipolar geometry (exact under a "
+          'pinhole camera): auto = under camera_model perspective only, on, off', choices=('auto', 'on', 'off')),
     Param('background_fit', 'process', 'where the batch segmenter runs while frames are labelled from the last '
           'model: process (no shared GIL), thread, or off (in line, every run_every frames)',
           choices=('process', 'thread', 'off')),
@@ -113,7 +115,7 @@ PARAMS = (
 # Parameters that rebuild the OnlineSegmenter when changed at runtime.
 _SEGMENTER_KEYS = ('method', 'segmenter_params', 'window_frames', 'run_every', 'min_frames', 'min_track_frames',
                    'coverage', 'n_objects', 'min_assign_frames', 'assign_threshold', 'spatial_neighbours',
-                   'young_confidence', 'reacquire_radius', 'reacquire_frames', 'reacquire_confidence', 'pose_history', 'pose_accel_std', 'min_overlap', 'id_memory', 'compute_poses', 'camera_model', 'background_fit',
+                   'young_confidence', 'reacquire_radius', 'reacquire_frames', 'reacquire_confidence', 'pose_history', 'pose_accel_std', 'min_overlap', 'id_memory', 'compute_poses', 'camera_model', 'epipolar_check', 'background_fit',
                    'order_gain', 'order_persistence', 'order_noise_floor', 'order_coherence',
                    'order_split_ratio', 'order_split_gate')
 
@@ -136,6 +138,7 @@ def make_online_segmenter(values):
         order_noise_floor=values['order_noise_floor'], order_coherence=values['order_coherence'],
         order_split_ratio=values['order_split_ratio'], order_split_gate=values['order_split_gate'],
         compute_poses=values['compute_poses'], camera_model=values['camera_model'],
+        epipolar_check={'auto': None, 'on': True, 'off': False}[values['epipolar_check']],
         background=values['background_fit'])
 
 
