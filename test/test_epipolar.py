@@ -126,7 +126,8 @@ def test_the_node_parameter_and_the_config_files_choose_the_check():
     assert make_online_segmenter(values).epipolar_check is False
     assert make_online_segmenter({**values, 'camera_model': 'perspective'}).epipolar_check is True
     assert make_online_segmenter({**values, 'epipolar_check': 'on'}).epipolar_check is True
-    assert make_online_segmenter({**values, 'camera_model': 'perspective', 'epipolar_check': 'off'}).epipolar_check is False
+    off = {**values, 'camera_model': 'perspective', 'epipolar_check': 'off'}
+    assert make_online_segmenter(off).epipolar_check is False
     root = pathlib.Path(__file__).resolve().parents[1] / 'config'
     for name in ('segmentation_node.yaml', 'pipeline.yaml'):
         text = yaml.safe_load((root / name).read_text())

@@ -118,9 +118,9 @@ def _epipolar_outcome(labels, orders, tracks, near=None):
 
 def _one_body_split(coarse, fine, geometry):
     """Whether the fine labelling splits a coarse group that its epipolar geometry shows to be
-    one rigid body (epipolar.WindowGeometry.one_body, over the fit's features). Under perspective the affine model's misfit splits near bodies;
-    the exact geometry does not. Never for a split of one group: no other group gives the test
-    its power."""
+    one rigid body (epipolar.WindowGeometry.one_body, over the fit's features). Under
+    perspective the affine model's misfit splits near bodies; the exact geometry does not.
+    Never for a split of one group: no other group gives the test its power."""
     k = int(fine.max()) + 1 if fine.size else 0
     if k < 3 or int(coarse.max()) + 2 != k:
         return False
@@ -477,7 +477,8 @@ class OnlineSegmenter:
         # 4-D affine subspaces (sim's d) and posed as weak perspective, the nearest affine model.
         self._pose_camera = 'weak-perspective' if camera_model == 'perspective' else camera_model
         # Under perspective the window's labels are checked on the exact two-view geometry.
-        self.epipolar_check = (camera_model == 'perspective') if epipolar_check is None else bool(epipolar_check)
+        self.epipolar_check = (camera_model == 'perspective' if epipolar_check is None
+                               else bool(epipolar_check))
         # Published rotations per object id, to chain each window's gauge onto the last ones.
         # pose_accel_std > 0: each published rotation passes through a constant-angular-velocity
         # filter weighing the frame's information by direction (rotation_filter), allowing that
