@@ -66,6 +66,23 @@ def test_without_mirror_choice_the_chain_would_break():
     assert (err.max() < 1e-6) != (mir.max() < 1e-6)
 
 
+def test_overlap_cost_prefers_the_window_whose_branch_the_published_rotations_follow():
+    R = true_rotations(60, seed=3)
+    chains = RotationChains(history=30)
+    chain_windows(R[:40], chains, mirror_every=1, seed=4)
+    stamps = 1000 + np.arange(11, 41)
+    same = R[11:41] @ R[11].T
+    # Any gauge and the global mirror are free: the published rotations fit them exactly.
+    assert chains.overlap_cost(3, stamps, D @ same @ D @ Rotation.random(random_state=5).as_matrix()) < 1e-12
+    # A window whose frames from the 20th on took the other tilt branch fits worse.
+    switched = same.copy()
+    switched[20:] = D @ switched[20:] @ D
+    assert chains.overlap_cost(3, stamps, switched) > 0.01
+    # No common frames, no cost.
+    assert chains.overlap_cost(3, 5000 + np.arange(30), same) is None
+    assert chains.overlap_cost(7, stamps, same) is None
+
+
 def test_undetermined_window_holds_the_last_rotation_and_history_is_bounded():
     chains = RotationChains(history=5)
     assert np.array_equal(chains.update(1, [10], None), np.eye(3))   # new and undetermined

@@ -1175,7 +1175,7 @@ class OnlineSegmenter:
         counts = self._view_counts.get(obj)
         return bool(counts) and counts[-1] <= (1.0 - _HIDING) * max(counts)
 
-    def _long_window(self, obj_ids, need, span, degenerate, R_short):
+    def _long_window(self, obj_ids, need, span, degenerate, R_short, obj=None):
         """window_motion of an object over the longest span of the pose history that `need` of its
         features cover, if longer than `span`, of the same degeneracy as the window's fit and
         agreeing with its rotation R_short over the window: (R_w, t, motion, stamps, ids, sigma)
@@ -1184,8 +1184,9 @@ class OnlineSegmenter:
         One window sees an object turn little, which fixes its depths (and a plane's tilt,
         section 8) poorly; a longer span fixes them better, unless the tracks that cover it are
         a flatter part of the body (one face of a box), or a plane's tilt branch was chosen
-        differently over the longer span (it turned through the fronto-parallel view): then
-        the window's fit stands.
+        differently over the longer span (it turned through the fronto-parallel view) and the
+        rotations published for obj so far fit the window's branch better
+        (RotationChains.overlap_cost): then the window's fit stands.
         """
         hist = self._pose_window
         if hist is None or hist.fill <= span:
@@ -1206,7 +1207,14 @@ class OnlineSegmenter:
             return None
         if R_short is not None and relative_rotation_error_deg(
                 R_w[-span], R_w[-1], R_short[0], R_short[-1]) > _LONG_AGREEMENT_DEG:
-            return None
+            # The two fits took different tilt branches of a plane: the longer span stands only
+            # when the rotations published so far bear it out better than the window's fit.
+            if obj is None:
+                return None
+            c_long = self.pose_chains.overlap_cost(obj, hist.stamps[-long_span:], R_w)
+            c_short = self.pose_chains.overlap_cost(obj, self.window.stamps[-span:], R_short)
+            if c_long is None or c_short is None or not c_long < c_short:
+                return None
         return R_w, t, motion, hist.stamps[-long_span:], obj_ids[keep], sigma
 
     def _over_history(self, member_ids, span, motion, sigma):
@@ -1300,7 +1308,8 @@ class OnlineSegmenter:
                     # weak-perspective camera's scale changes more than one linear trend.)
                     if motion is not None and (motion.degenerate == 'general' or (
                             motion.degenerate == 'planar' and self._pose_camera == 'orthographic')):
-                        longer = self._long_window(check.ids[in_obj], need, span, motion.degenerate, R_w)
+                        longer = self._long_window(check.ids[in_obj], need, span, motion.degenerate, R_w,
+                                                   obj=int(obj))
                 self._long_general.discard(int(obj))
                 if longer is not None:
                     R_w, win_t, motion, win_stamps, member_ids, sigma = longer

@@ -200,6 +200,25 @@ class RotationChains:
             return np.zeros(0, np.int64), np.zeros((0, 3, 3))
         return np.fromiter(chain, np.int64, len(chain)), np.stack(list(chain.values()))
 
+    def overlap_cost(self, obj, stamps, R_w, anchor=None):
+        """Mean squared misfit of window rotations R_w at stamps onto obj's published ones over
+        their common frames, each mirror and its best gauge tried (as update does); None
+        without common frames."""
+        chain = self._chains.get(int(obj), {})
+        stamps = np.asarray(stamps, np.int64)
+        pub_stamps = np.fromiter(chain, np.int64, len(chain)) if chain else np.zeros(0, np.int64)
+        common, in_win, in_pub = np.intersect1d(stamps[:-1], pub_stamps, return_indices=True)
+        if common.size == 0:
+            return None
+        R_pub = np.stack(list(chain.values()))[in_pub]
+        Rw = np.asarray(R_w, float)[in_win]
+        costs = []
+        for mirror in (False, True):
+            Rm = _MIRROR @ Rw @ _MIRROR if mirror else Rw
+            G = rotation_gauge(Rm, R_pub, anchor or self.anchor)
+            costs.append(float(np.sum((Rm @ G - R_pub) ** 2)) / common.size)
+        return min(costs)
+
     def update(self, obj, stamps, R_w, anchor=None, information=None):
         """Rotation of obj at stamps[-1] in the object's chained gauge; R_w None = undetermined.
 
