@@ -35,10 +35,10 @@ def _residuals(R, s, c, X, fr, pi, x):
 
 
 def _huber(r, delta):
-    """(per-observation weights, residual norms, total Huber cost)."""
+    """(per-observation weights, total Huber cost)."""
     norm = np.sqrt(np.sum(r * r, axis=1))
     cost = float(np.sum(np.where(norm <= delta, 0.5 * norm ** 2, delta * (norm - 0.5 * delta))))
-    return np.minimum(1.0, delta / np.maximum(norm, 1e-12)), norm, cost
+    return np.minimum(1.0, delta / np.maximum(norm, 1e-12)), cost
 
 
 def _accelerations(R, gaps):
@@ -87,7 +87,7 @@ def adjust(R, s, c, X, fr, pi, x, fixed=None, sigma=0.5, iterations=3, fixed_sca
     gaps = np.ones(F - 1) if gaps is None else np.maximum(np.asarray(gaps, float), 1e-3)
     D = _acceleration_rows(gaps) if prior else None
     r, Pc = _residuals(R, s, c, X, fr, pi, x)
-    w, norm, cost = _huber(r, delta)
+    w, cost = _huber(r, delta)
     e = _accelerations(R, gaps).ravel() if prior else None
     if prior:
         cost += 0.5 * lam2 * float(e @ e)
@@ -139,7 +139,7 @@ def adjust(R, s, c, X, fr, pi, x, fixed=None, sigma=0.5, iterations=3, fixed_sca
             cn, Xn = c + df[:, 4:], X.copy()
             Xn[free] += dx
             rn, P_new = _residuals(Rn, sn, cn, Xn, fr, pi, x)
-            wn, normn, cost_n = _huber(rn, delta)
+            wn, cost_n = _huber(rn, delta)
             en = _accelerations(Rn, gaps).ravel() if prior else None
             if prior:
                 cost_n += 0.5 * lam2 * float(en @ en)

@@ -89,10 +89,16 @@ class WindowGeometry:
     def costs(self, member_sets):
         """(G, N) mean Sampson distance / sigma^2 of every track under each member set's geometry,
         over the pairs where every set can fit its F; NaN for a track seen in no such pair."""
-        cost = np.zeros((len(member_sets), self.X.shape[1]))
+        return self._mean_costs(lambda pair: [self._fundamental(pair, m) for m in member_sets],
+                                len(member_sets))
+
+    def _mean_costs(self, fits, G):
+        """(G, N) mean over the frame pairs of every track's Sampson distance / sigma^2 under the
+        G fundamental matrices fits(pair) gives (a pair counts only where none is None)."""
+        cost = np.zeros((G, self.X.shape[1]))
         count = np.zeros(self.X.shape[1])
         for pair in self.pairs:
-            Fs = [self._fundamental(pair, m) for m in member_sets]
+            Fs = fits(pair)
             if any(F is None for F in Fs):
                 continue
             a, b = pair
@@ -157,25 +163,23 @@ class WindowGeometry:
         skew-symmetric F of a body translating before one camera (Hartley & Zisserman 9.3.1),
         e fitted by least squares to the group's x_b^T [e]x x_a = e . (x_a x x_b) = 0, then
         refitted on its best 80 % so that a few wrong members do not set it."""
-        X = self.X
-        cost = np.zeros(X.shape[1])
-        count = np.zeros(X.shape[1])
-        for a, b in self.pairs:
-            both = self.seen[a] & self.seen[b]
-            m = both & group
-            if np.count_nonzero(m) < MIN_POINTS:
-                continue
-            rows = np.cross(_homogeneous(X[a, m]), _homogeneous(X[b, m]))
-            keep = np.ones(len(rows), bool)
-            for _ in range(2):
-                e = np.linalg.svd(rows[keep], full_matrices=False)[2][-1]
-                F = np.array([[0.0, -e[2], e[1]], [e[2], 0.0, -e[0]], [-e[1], e[0], 0.0]])
-                d = sampson_distance(F, X[a, m], X[b, m])
-                keep = d <= np.percentile(d, 80)
-            cost[both] += sampson_distance(F, X[a, both], X[b, both])
-            count += both
-        with np.errstate(invalid='ignore', divide='ignore'):
-            return cost / (count * self.sigma ** 2)
+        return self._mean_costs(lambda pair: [self._translation(pair, group)], 1)[0]
+
+    def _translation(self, pair, group):
+        """The pure-translation F of `group` between the frames of pair, None if too few seen."""
+        a, b = pair
+        m = self.seen[a] & self.seen[b] & group
+        if np.count_nonzero(m) < MIN_POINTS:
+            return None
+        x1, x2 = self.X[a, m], self.X[b, m]
+        rows = np.cross(_homogeneous(x1), _homogeneous(x2))
+        keep = np.ones(len(rows), bool)
+        for _ in range(2):
+            e = np.linalg.svd(rows[keep], full_matrices=False)[2][-1]
+            F = np.array([[0.0, -e[2], e[1]], [e[2], 0.0, -e[0]], [-e[1], e[0], 0.0]])
+            d = sampson_distance(F, x1, x2)
+            keep = d <= np.percentile(d, 80)
+        return F
 
 
 def _move(new, which, cost, own, objs, labels):

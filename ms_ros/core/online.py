@@ -727,11 +727,10 @@ class OnlineSegmenter:
             self.segmenter_errors += 1
             self.last_error = f'{type(outcome).__name__}: {outcome}'
             return False
-        labels, self._rank, self._segment_seconds = outcome[:3]
-        if len(outcome) > 3 and outcome[3] and self.n_objects is None:
-            rigid, checked = (outcome[4], outcome[5]) if len(outcome) > 5 else ({}, None)
+        labels, self._rank, self._segment_seconds, orders, rigid, checked = outcome
+        if orders and self.n_objects is None:
             n_fit = int(np.unique(labels[labels >= 0]).size)
-            labels = self._consistent_order(labels, outcome[3], ids_sel, T, rigid)
+            labels = self._consistent_order(labels, orders, ids_sel, T, rigid)
             if checked is not None and self._order != n_fit and self._order not in checked:
                 # The order jumped past the candidates the worker checked (rare): check here.
                 X = self.window.trajectories(ids_sel)
@@ -755,10 +754,11 @@ class OnlineSegmenter:
         return True
 
     def _epipolar_tracks(self, X, sigma):
-        """(whole-window trajectories (n, N, 2), pixel sigma (N,)) for the epipolar check."""
+        """(whole-window trajectories X (n, N, 2), pixel sigma (N,)) for the epipolar check; X
+        must be the caller's own array (a column selection of the window): the worker keeps it."""
         # (Floored at the noise floor: a tracker's sigma below half a pixel is optimistic.)
         sigma = np.maximum(np.where(np.isfinite(sigma), sigma, self.noise_floor), self.noise_floor)
-        return X.copy(), sigma
+        return X, sigma
 
     def _epipolar_job(self, X, sigma):
         """The fit job's epipolar input (_fit's tracks), None when the check is off."""

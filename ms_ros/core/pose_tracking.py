@@ -200,24 +200,33 @@ class RotationChains:
             return np.zeros(0, np.int64), np.zeros((0, 3, 3))
         return np.fromiter(chain, np.int64, len(chain)), np.stack(list(chain.values()))
 
-    def overlap_cost(self, obj, stamps, R_w, anchor=None):
-        """Mean squared misfit of window rotations R_w at stamps onto obj's published ones over
-        their common frames, each mirror and its best gauge tried (as update does); None
+    def _alignment(self, chain, stamps, R_w, anchor):
+        """(cost, G, mirror, frames in common) of window rotations R_w at stamps onto the chain's
+        published ones: the depth mirror and gauge G with R_w (mirrored) G nearest to them over
+        their common frames (the newest stamp excluded), cost its summed squared misfit; None
         without common frames."""
-        chain = self._chains.get(int(obj), {})
-        stamps = np.asarray(stamps, np.int64)
         pub_stamps = np.fromiter(chain, np.int64, len(chain)) if chain else np.zeros(0, np.int64)
         common, in_win, in_pub = np.intersect1d(stamps[:-1], pub_stamps, return_indices=True)
         if common.size == 0:
             return None
         R_pub = np.stack(list(chain.values()))[in_pub]
-        Rw = np.asarray(R_w, float)[in_win]
-        costs = []
+        Rw = R_w[in_win]
+        best = None
         for mirror in (False, True):
             Rm = _MIRROR @ Rw @ _MIRROR if mirror else Rw
             G = rotation_gauge(Rm, R_pub, anchor or self.anchor)
-            costs.append(float(np.sum((Rm @ G - R_pub) ** 2)) / common.size)
-        return min(costs)
+            cost = float(np.sum((Rm @ G - R_pub) ** 2))
+            if best is None or cost < best[0]:
+                best = (cost, G, mirror, common.size)
+        return best
+
+    def overlap_cost(self, obj, stamps, R_w, anchor=None):
+        """Mean squared misfit of window rotations R_w at stamps onto obj's published ones over
+        their common frames, at the mirror and gauge update would choose; None without common
+        frames."""
+        aligned = self._alignment(self._chains.get(int(obj), {}), np.asarray(stamps, np.int64),
+                                  np.asarray(R_w, float), anchor)
+        return None if aligned is None else aligned[0] / aligned[3]
 
     def update(self, obj, stamps, R_w, anchor=None, information=None):
         """Rotation of obj at stamps[-1] in the object's chained gauge; R_w None = undetermined.
@@ -236,25 +245,16 @@ class RotationChains:
             R = next(reversed(chain.values())) if chain else np.eye(3)
         else:
             R_w = np.asarray(R_w, float)
-            pub_stamps = np.fromiter(chain, np.int64, len(chain)) if chain else np.zeros(0, np.int64)
-            common, in_win, in_pub = np.intersect1d(stamps[:-1], pub_stamps, return_indices=True)
-            if common.size == 0:
+            aligned = self._alignment(chain, stamps, R_w, anchor)
+            if aligned is None:
                 R = R_w[-1]
                 self.last_window = (R_w[-1], False)
             else:
-                R_pub = np.stack(list(chain.values()))[in_pub]
-                Rw = R_w[in_win]
-                best = None
-                for mirror in (False, True):
-                    Rm = _MIRROR @ Rw @ _MIRROR if mirror else Rw
-                    G = rotation_gauge(Rm, R_pub, anchor or self.anchor)
-                    cost = float(np.sum((Rm @ G - R_pub) ** 2))
-                    if best is None or cost < best[0]:
-                        newest_R = _MIRROR @ R_w[-1] @ _MIRROR if mirror else R_w[-1]
-                        best = (cost, newest_R @ G, mirror, newest_R)
-                R = _nearest_rotation(best[1][None])[0]
-                self.last_window = (best[3], best[2])
-                if best[2] and information is not None:
+                _, G, mirror, _ = aligned
+                newest_R = _MIRROR @ R_w[-1] @ _MIRROR if mirror else R_w[-1]
+                R = _nearest_rotation((newest_R @ G)[None])[0]
+                self.last_window = (newest_R, mirror)
+                if mirror and information is not None:
                     information = _MIRROR @ information @ _MIRROR
         return self.record(obj, newest, R, information if R_w is not None else None)
 
