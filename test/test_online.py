@@ -652,13 +652,13 @@ def _hold_off_fit_refinement(monkeypatch):
     from ms_ros.core import online
     real_refined, real_merge, merging = online._refined, online._best_merge, []
 
-    def refined(W, labels, k, d=3):
-        return real_refined(W, labels, k, d) if merging else labels
+    def refined(W, labels, k, d=3, release=True):
+        return real_refined(W, labels, k, d, release) if merging else labels
 
-    def best_merge(*args):
+    def best_merge(*args, **kwargs):
         merging.append(True)
         try:
-            return real_merge(*args)
+            return real_merge(*args, **kwargs)
         finally:
             merging.pop()
     monkeypatch.setattr(online, '_refined', refined)

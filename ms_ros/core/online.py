@@ -131,11 +131,14 @@ def _one_body_split(coarse, fine, geometry):
     return bool(geometry.one_body(coarse == parent, others))
 
 
-def _refined(W, labels, k, d=3):
-    """k-group labels after K-subspaces steps (ms_ros.core.ksubspaces) when W is complete."""
+def _refined(W, labels, k, d=3, release=True):
+    """k-group labels after K-subspaces steps (ms_ros.core.ksubspaces) when W is complete,
+    and (release) with the part of another body a flat group captured let go."""
     if k < 2 or not np.isfinite(W).all():
         return labels
-    return ksubspaces.refine_if_better(W, labels, k, d=min(d, W.shape[0] - 1))
+    d = min(d, W.shape[0] - 1)
+    labels = ksubspaces.refine_if_better(W, labels, k, d=d)
+    return ksubspaces.release_captured(W, labels, k, d=d) if release else labels
 
 
 # A k-object cut that lowers the fit by less than this share of what k + 1 objects lower it
@@ -172,7 +175,9 @@ def _order_candidates(seg, W, sigma=None, d=3, warm_k=0):
     for k, cand in sorted(cands.items()):
         labels = np.asarray(cand[1], np.int64)
         if k in rss and labels.shape == (N,) and np.isfinite(cand[0]):
-            labs[int(k)] = _refined(W, labels, int(k), d)
+            # (Letting go of captured parts only for the count of the warm start, whose labels
+            # carry a capture from window to window: a third of the cost.)
+            labs[int(k)] = _refined(W, labels, int(k), d, release=warm_k in (0, int(k)))
             resid[int(k)], sils[int(k)] = float(rss[k]), float(cand[0])
     merges = {}
 
@@ -180,7 +185,7 @@ def _order_candidates(seg, W, sigma=None, d=3, warm_k=0):
         # Two of the k + 1 groups merged, standing for k objects (each merge computed once:
         # labs[k + 1] is not replaced before both rules below have asked for it).
         if k not in merges:
-            merges[k] = _best_merge(W, labs[k + 1], k + 1, d)
+            merges[k] = _best_merge(W, labs[k + 1], k + 1, d, release=warm_k in (0, k))
         return merges[k]
 
     k = int(warm_k)
@@ -226,14 +231,16 @@ def _order_candidates(seg, W, sigma=None, d=3, warm_k=0):
     return out
 
 
-def _best_merge(W, labels, k, d=3):
+def _best_merge(W, labels, k, d=3, release=True):
     """(labels, mean squared subspace distance, subspace silhouette) of the best k - 1 group
-    labelling made by merging two of the k groups and refining (K-subspaces); None if none is."""
+    labelling made by merging two of the k groups and refining (K-subspaces; release: letting
+    go of captured parts, _refined); None if none is."""
     best = None
     for a in range(k):
         for b in range(a + 1, k):
             merged = np.where(labels == b, a, labels)
-            merged = _refined(W, np.where(merged > b, merged - 1, merged), k - 1, d)
+            # (The best merge only lets go of a captured part, below: the search stays cheap.)
+            merged = _refined(W, np.where(merged > b, merged - 1, merged), k - 1, d, release=False)
             D = subspace.affine_subspace_distances(W, merged, k - 1, d)
             n = int(np.count_nonzero(merged >= 0))
             rss = subspace.total_distance(D, merged) / n if n else np.inf
@@ -242,6 +249,11 @@ def _best_merge(W, labels, k, d=3):
     if best is None:
         return None
     merged, rss, D = best
+    released = ksubspaces.release_captured(W, merged, k - 1, min(d, W.shape[0] - 1)) if release else merged
+    if released is not merged:
+        D = subspace.affine_subspace_distances(W, released, k - 1, d)
+        n = max(int(np.count_nonzero(released >= 0)), 1)
+        merged, rss = released, subspace.total_distance(D, released) / n
     return merged, rss, float(subspace.subspace_silhouette(D, merged))
 
 
