@@ -22,6 +22,7 @@ segmentation_node:
     window_frames: 30
     run_every: 1
     min_frames: 12
+    first_model_fits: 2                  # fits agreeing on the object count before the first labels (1 = the first fit)
     min_track_frames: 8
     coverage: 0.0                         # 0 = by camera model: 0.7 affine, 0.8 perspective
     n_objects: 0

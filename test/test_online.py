@@ -164,7 +164,7 @@ def summary(results):
 
 def test_oracle_stream_labels_every_frame_with_stable_ids():
     scene = make_scene(n_frames=300, seed=1)
-    seg = OnlineSegmenter(segmenter_factory=oracle_factory(scene, flip=0.01), run_every=1,
+    seg = OnlineSegmenter(first_model_fits=1, segmenter_factory=oracle_factory(scene, flip=0.01), run_every=1,
                           min_frames=10, compute_poses=False)
     results, missing = run(seg, scene)
     assert missing == 9                       # frames 0..8: fewer than min_frames in the window
@@ -181,7 +181,7 @@ def test_oracle_stream_labels_every_frame_with_stable_ids():
 
 def test_features_between_runs_get_nearest_subspace():
     scene = make_scene(n_frames=120, seed=2, churn=0.03)
-    seg = OnlineSegmenter(segmenter_factory=oracle_factory(scene), run_every=10,
+    seg = OnlineSegmenter(first_model_fits=1, segmenter_factory=oracle_factory(scene), run_every=10,
                           min_frames=10, compute_poses=False)
     results, _ = run(seg, scene)
     errors, _ = summary(results)
@@ -300,7 +300,7 @@ def test_sim_segments_a_scene_with_objects_entering_and_leaving():
     # Real `sim` segmenter, run every 10 frames; three bodies, one entering at 100 and leaving at 230.
     scene = make_scene(n_frames=300, seed=1, points=(100, 70, 60))
     # Fits every 10 frames from frame 10: the entering object is seen by the fit at 110.
-    seg = OnlineSegmenter(method='sim', run_every=10, min_frames=10)
+    seg = OnlineSegmenter(first_model_fits=1, method='sim', run_every=10, min_frames=10)
     results, missing = run(seg, scene)
     assert missing == seg.min_frames - 1
     errors, switches = summary(results)
@@ -326,7 +326,7 @@ def test_an_object_whose_tracks_are_all_young_stays_in_the_fit(monkeypatch):
                        churn=(0.0, 0.0, 0.1))
 
     def third_body_error():
-        seg = OnlineSegmenter(method='sim', min_frames=10, compute_poses=False)
+        seg = OnlineSegmenter(first_model_fits=1, method='sim', min_frames=10, compute_poses=False)
         results, _ = run(seg, scene)
         late = [(out, truth) for out, truth in results if out.stamp >= scene.stamps[40]]
         wrong = [np.mean(out.labels[truth == 2] != np.bincount(
@@ -343,7 +343,7 @@ def test_an_object_whose_tracks_are_all_young_stays_in_the_fit(monkeypatch):
 @pytest.mark.parametrize('mode', ['thread', 'process'])
 def test_background_fit_labels_every_frame_from_the_last_model(mode):
     scene = make_scene(n_frames=60, seed=8, points=(80, 60), enter=(0, 0), leave=(None, None))
-    seg = OnlineSegmenter(method='sim', background=mode)
+    seg = OnlineSegmenter(first_model_fits=1, method='sim', background=mode)
     seg.warm_up()
     try:
         results = []
@@ -369,7 +369,7 @@ def test_first_fit_starts_in_the_background_before_labels_are_due(mode):
     # No frame should pay for a whole fit in line: the first fit starts once tracks are long
     # enough, and is ready to adopt before the window reaches min_frames.
     scene = make_scene(n_frames=20, seed=8, points=(80, 60), enter=(0, 0), leave=(None, None))
-    seg = OnlineSegmenter(method='sim', background=mode)
+    seg = OnlineSegmenter(first_model_fits=1, method='sim', background=mode)
     seg.warm_up()
     try:
         for f in range(seg.min_frames - 1):
@@ -512,7 +512,8 @@ def test_the_last_features_of_a_leaving_object_keep_its_id():
     # few of its features into a new object.
     scene = _shrinking(make_scene(n_frames=140, seed=2, points=(100, 90, 60), enter=(0, 0, 0), leave=(None, None, None),
                                   churn=0.0), obj=2, start=60, frames=40, last=3)
-    seg = OnlineSegmenter(method='sim', run_every=1, min_frames=10, background='off', compute_poses=False)
+    seg = OnlineSegmenter(method='sim', run_every=1, min_frames=10, background='off', compute_poses=False,
+                          first_model_fits=1)
     results, _ = run(seg, scene)
     before = results[50 - seg.min_frames + 1][0]
     leaving_id = int(np.bincount(before.labels[scene.truth[50] == 2]).argmax())
@@ -614,7 +615,8 @@ def test_an_object_back_from_almost_hidden_gets_its_id_back():
     scene = _hidden_then_back(make_scene(n_frames=150, seed=2, points=(100, 90, 60), enter=(0, 0, 0),
                                          leave=(None, None, None), churn=0.01),
                               obj=2, start=40, frames=30, back=90)
-    seg = OnlineSegmenter(method='sim', run_every=1, min_frames=10, background='off', compute_poses=False)
+    seg = OnlineSegmenter(method='sim', run_every=1, min_frames=10, background='off', compute_poses=False,
+                          first_model_fits=1)
     results, _ = run(seg, scene)
     first = results[30][0]
     before = int(np.bincount(first.labels[scene.truth[30 + seg.min_frames - 1] == 2]).argmax())
@@ -769,3 +771,36 @@ def test_a_strong_gain_adds_an_object_despite_the_silhouette_of_three_groups():
     k, _, gains, raw, _ = seg._window_order(orders(0.58, rss3), N, T)
     assert abs(raw[2] - 2 * 1.5 * seg.order_gain) < 1e-6 and gains[2] == 0.0 and k == 2
     assert seg._window_order(orders(0.80, rss3), N, T)[0] == 3
+
+
+def test_labels_wait_for_a_second_fit_that_agrees_on_the_number_of_objects():
+    # The first window is the shortest: its fit may join two bodies, and when the next fit
+    # splits them the joined group's id stays with one body and the other's features switch.
+    # Labels start once two successive fits agree on the count (first_model_fits), so that
+    # first model is never published.
+    scene = make_scene(n_frames=40, seed=1, enter=(0, 0, 0), leave=(None, None, None))
+    truth_by_u = {u: int(t) for us, ts in zip(scene.u, scene.truth)
+                  for u, t in zip(us.astype(np.float32).tolist(), ts)}
+
+    class JoinedFirst(Oracle):
+        fits = 0
+
+        def fit(self, X, sigma=None):
+            super().fit(X, sigma)
+            JoinedFirst.fits += 1
+            if JoinedFirst.fits == 1:          # bodies 1 and 2 as one
+                truth = np.array([truth_by_u[u] for u in X[-1, :, 0].astype(np.float32).tolist()])
+                self.labels_ = np.minimum(truth, 1)
+            return self
+
+    outcomes = {}
+    for fits in (1, 2):
+        JoinedFirst.fits = 0
+        seg = OnlineSegmenter(segmenter_factory=lambda **p: JoinedFirst(truth_by_u, np.random.default_rng(0)),
+                              min_frames=10, compute_poses=False, first_model_fits=fits)
+        results, missing = run(seg, scene)
+        outcomes[fits] = (missing, summary(results)[1], results[0][0].object_ids.size)
+    assert outcomes[1] == (9, 1, 2)            # the joined model published, then a switch
+    assert outcomes[2] == (11, 0, 3)           # two fits of three later: no switch
+    with pytest.raises(ValueError, match='first_model_fits'):
+        OnlineSegmenter(first_model_fits=0)

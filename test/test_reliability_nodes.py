@@ -176,6 +176,7 @@ class SegRig(Harness):
         super().__init__(parameter_overrides=[
             Parameter('background_fit', value='off'), Parameter('run_every', value=3),
             Parameter('window_frames', value=15), Parameter('min_frames', value=5),
+            Parameter('first_model_fits', value=1),
             Parameter('min_track_frames', value=5), Parameter('diagnostics_period', value=0.2)], **kwargs)
         self.log = RecordingLogger(self.node.get_logger())
         self.node.problems._logger = self.log

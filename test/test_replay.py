@@ -194,6 +194,7 @@ segmentation_node:
     run_every: 10
     window_frames: 15
     min_frames: 8
+    first_model_fits: 1
     min_track_frames: 8
 """
 
@@ -277,8 +278,10 @@ def test_replay_with_default_parameters_in_its_own_domain(capsys, tmp_path, repo
                              '--json', '--domain-id', domain)
     assert code == 0, err
     res = json.loads(stdout)
+    from ms_ros.core.online import _FIRST_MODEL_WAIT
     first = {p.name: p.default for p in PARAMS}['min_frames']
-    assert res['recorded']['/segmentation/labels'] == 90 - first + 1
+    # Every frame from the first labels, which wait for two fits agreeing on the object count.
+    assert 90 - first + 1 - _FIRST_MODEL_WAIT <= res['recorded']['/segmentation/labels'] <= 90 - first + 1
     assert res['misclassification'] < 0.03
     assert res['id_switches'] <= 1
     assert len(res['pose_error_deg']['per_object']) == 3

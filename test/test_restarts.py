@@ -25,6 +25,7 @@ RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 WINDOW = 15
 SEG_PARAMS = [Parameter('background_fit', value='off'), Parameter('run_every', value=3),
               Parameter('window_frames', value=WINDOW), Parameter('min_frames', value=6),
+              Parameter('first_model_fits', value=1),
               Parameter('min_track_frames', value=6)]
 
 
@@ -50,7 +51,7 @@ def test_restarted_tracker_ids_reset_the_window_and_no_wrong_labels_follow():
     scene = make_scene(n_frames=80, seed=2, points=(80, 60), enter=(0, 0), leave=(None, None))
     ids = restarted_ids(scene, 40)
     assert np.intersect1d(ids[39], ids[40]).size > 50          # many ids now name other points
-    seg = OnlineSegmenter(background='off', run_every=1, F=30, min_frames=10)
+    seg = OnlineSegmenter(background='off', run_every=1, F=30, min_frames=10, first_model_fits=1)
     errors = {}
     try:
         for f in range(80):

@@ -19,7 +19,7 @@ from msg_conversions.diagnostics import status_values
 from msg_conversions.stamps import make_header, stamp_to_ns
 from ros_helpers import spin_until
 from ms_ros.core.metrics import misclassification
-from ms_ros.core.online import OnlineSegmenter
+from ms_ros.core.online import _FIRST_MODEL_WAIT, OnlineSegmenter
 from ms_ros.nodes.segmentation_node import PARAMS, SegmentationNode
 from test_online import id_switches, make_scene, oracle_factory
 
@@ -84,6 +84,7 @@ def harness_factory():
 def use_oracle(harness, scene, **kwargs):
     """Swap the node's segmenter for the oracle stand-in (tests the node, not the segmenter)."""
     harness.node.segmenter.close()
+    kwargs.setdefault('first_model_fits', 1)
     harness.node.segmenter = OnlineSegmenter(segmenter_factory=oracle_factory(scene), **kwargs)
 
 
@@ -109,7 +110,8 @@ def test_labels_every_frame_poses_and_markers(harness_factory):
     # fit would lag by many frames (the 30 Hz test below covers the default background mode).
     scene = make_scene(n_frames=80, seed=5, points=(120, 90, 60), enter=(0, 0, 0), leave=(None, None, None))
     h = harness_factory(parameter_overrides=[Parameter('background_fit', value='off'),
-                                             Parameter('run_every', value=3)])
+                                             Parameter('run_every', value=3),
+                                             Parameter('first_model_fits', value=1)])
     h.connect()
     n_expected = feed_flow_controlled(h, scene, list(range(80)))
     assert len(h.labels) == n_expected
@@ -266,9 +268,14 @@ def test_installed_console_script_labels_every_frame_at_30hz(harness_factory):
             executor.spin_once(timeout_sec=max(0.0, min(0.005, next_time - time.monotonic())))
         end = time.monotonic() + 5.0
         first = {p.name: p.default for p in PARAMS}['min_frames'] - 1
-        while len(got) < 75 - first and time.monotonic() < end:
+        while scene.stamps[74] not in got and time.monotonic() < end:
             executor.spin_once(timeout_sec=0.01)
-        assert set(got) == set(scene.stamps[first:])         # every frame once min_frames are held
+        labelled = sorted(got)
+        k0 = list(scene.stamps).index(labelled[0])
+        # The first labels wait (up to _FIRST_MODEL_WAIT frames) for two fits agreeing on the
+        # number of objects; from then on every frame.
+        assert first <= k0 <= first + _FIRST_MODEL_WAIT, (k0, first)
+        assert labelled == list(scene.stamps[k0:])
         errors = [misclassification(got[scene.stamps[f]]['label'],
                                     dict(zip(scene.ids[f], scene.truth[f])) and
                                     np.array([dict(zip(scene.ids[f], scene.truth[f]))[i]

@@ -37,6 +37,8 @@ from ms_ros.core.rotation_filter import RotationFilter
 from ms_ros.core.replay_scoring import relative_rotation_error_deg
 from ms_ros.core.window import SlidingWindow, run_lengths
 
+# Frames the first labels wait at most for fits that agree on the object count.
+_FIRST_MODEL_WAIT = 4
 # Below this many members an object's subspace (mean + 3 directions) is not determined.
 _MIN_MEMBERS = 5
 # Tracks an object needs over a span for its rotation over that span (C-K section 2.2).
@@ -443,7 +445,7 @@ class OnlineSegmenter:
                  camera_model='weak-perspective', warm_start=True, order_gain=3.0,
                  order_persistence=5, order_min_fraction=0.03, order_silhouette_drop=0.25,
                  order_coherence=2.0, order_noise_floor=0.3, order_split_ratio=3.0, order_split_gate=3.0,
-                 pose_history=60, pose_accel_std=0.0, epipolar_check=None):
+                 pose_history=60, pose_accel_std=0.0, epipolar_check=None, first_model_fits=2):
         if int(min_frames) < 2 or int(min_frames) > int(F):
             raise ValueError(f'min_frames must lie in [2, F={F}], got {min_frames}')
         if int(min_track_frames) < 2 or int(min_track_frames) > int(F):
@@ -491,6 +493,13 @@ class OnlineSegmenter:
         # Under perspective the window's labels are checked on the exact two-view geometry.
         self.epipolar_check = (camera_model == 'perspective' if epipolar_check is None
                                else bool(epipolar_check))
+        # Labels start once this many successive fits agree on the number of objects (at most
+        # _FIRST_MODEL_WAIT frames late; n estimated only): the first window is the shortest, and
+        # a first model with one object too few hands its id to the wrong body when the next fit
+        # splits it (an id switch in the first frame).
+        if int(first_model_fits) < 1:
+            raise ValueError(f'first_model_fits must be >= 1, got {first_model_fits}')
+        self.first_model_fits = int(first_model_fits)
         # Published rotations per object id, to chain each window's gauge onto the last ones.
         # pose_accel_std > 0: each published rotation passes through a constant-angular-velocity
         # filter weighing the frame's information by direction (rotation_filter), allowing that
@@ -561,6 +570,9 @@ class OnlineSegmenter:
         self._confirmed = 0                        # object count last reached on strong evidence
         self._order_since = 0                      # frame of the first model
         self._object_peak = {}                     # object id -> most features a fit gave it
+        self._agreeing_fits = (0, None)            # (successive fits with one object count, it)
+        self._withheld = 0                         # frames labelled but not published before that
+        self._publishing = self.n_objects is not None or self.first_model_fits <= 1
         if hasattr(self, 'pose_chains'):
             self.pose_chains.reset()
             self._pose_models.clear()
@@ -588,7 +600,8 @@ class OnlineSegmenter:
 
     # -- per frame ---------------------------------------------------------
     def process(self, ids, u, v, sigma=None, stamp=0):
-        """Add one frame; FrameLabels once the window holds min_frames frames, else None."""
+        """Add one frame; FrameLabels once the window holds min_frames frames and the first model
+        is confirmed (first_model_fits), else None."""
         t0 = time.perf_counter()
         self._frames += 1
         resets = self.window.dropped['reset']
@@ -641,6 +654,12 @@ class OnlineSegmenter:
             'segment_seconds': self._segment_seconds,
             'frame_seconds': time.perf_counter() - t0,
         }
+        if not self._publishing:
+            # (Labelled and posed all the same: only the output waits for the first model.)
+            self._withheld += 1
+            if self._agreeing_fits[0] < self.first_model_fits and self._withheld <= _FIRST_MODEL_WAIT:
+                return None
+            self._publishing = True
         return FrameLabels(check.stamp, check.ids, check.u, check.v, labels, object_ids,
                            rotations, translations, stats)
 
@@ -763,6 +782,9 @@ class OnlineSegmenter:
         current = set(self._member_obj.tolist())
         self._object_peak = {o: n for o, n in self._object_peak.items() if o in current}
         self._fit_frames = T
+        k = int(np.unique(fitted_obj[fitted_obj >= 0]).size)
+        n, last = self._agreeing_fits
+        self._agreeing_fits = (n + 1 if k == last else 1, k)
         return True
 
     def _epipolar_tracks(self, X, sigma):

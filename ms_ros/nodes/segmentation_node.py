@@ -65,6 +65,9 @@ PARAMS = (
     Param('run_every', 1, 'run the batch segmenter every k frames; labels in between from the model',
           range=(1, 1000)),
     Param('min_frames', 12, 'frames in the window before labels are published', range=(2, 1000)),
+    Param('first_model_fits', 2, 'successive fits that must agree on the number of objects before the first '
+          'labels are published (at most 4 frames late; n_objects 0 only), 1 = publish the first fit',
+          range=(1, 100)),
     Param('min_track_frames', 8, 'shortest span (frames) of the tracks the segmenter sees', range=(2, 1000)),
     Param('coverage', 0.0, 'fraction of the features in view the segmented span must cover; '
           '0 = by camera model (0.7 affine, 0.8 perspective)', range=(0.0, 1.0)),
@@ -113,7 +116,8 @@ PARAMS = (
 )
 
 # Parameters that rebuild the OnlineSegmenter when changed at runtime.
-_SEGMENTER_KEYS = ('method', 'segmenter_params', 'window_frames', 'run_every', 'min_frames', 'min_track_frames',
+_SEGMENTER_KEYS = ('method', 'segmenter_params', 'window_frames', 'run_every', 'min_frames', 'first_model_fits',
+                   'min_track_frames',
                    'coverage', 'n_objects', 'min_assign_frames', 'assign_threshold', 'spatial_neighbours',
                    'young_confidence', 'reacquire_radius', 'reacquire_frames', 'reacquire_confidence', 'pose_history', 'pose_accel_std', 'min_overlap', 'id_memory', 'compute_poses', 'camera_model', 'epipolar_check', 'background_fit',
                    'order_gain', 'order_persistence', 'order_noise_floor', 'order_coherence',
@@ -125,7 +129,8 @@ def make_online_segmenter(values):
     segmenter_class(values['method'])        # imports the method now, not at the first frame
     return OnlineSegmenter(
         method=values['method'], F=values['window_frames'], run_every=values['run_every'],
-        min_frames=values['min_frames'], min_track_frames=values['min_track_frames'],
+        min_frames=values['min_frames'], first_model_fits=values['first_model_fits'],
+        min_track_frames=values['min_track_frames'],
         coverage=values['coverage'], segmenter_params=json.loads(values['segmenter_params'] or '{}'),
         n_objects=values['n_objects'] or None, min_assign_frames=values['min_assign_frames'],
         assign_threshold=values['assign_threshold'], spatial_neighbours=values['spatial_neighbours'],
