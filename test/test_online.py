@@ -804,3 +804,34 @@ def test_labels_wait_for_a_second_fit_that_agrees_on_the_number_of_objects():
     assert outcomes[2] == (11, 0, 3)           # two fits of three later: no switch
     with pytest.raises(ValueError, match='first_model_fits'):
         OnlineSegmenter(first_model_fits=0)
+
+
+def test_the_wait_for_a_confirmed_first_model_is_visible_and_bounded():
+    # A segmenter whose fits never agree on the count: labels start at most _FIRST_MODEL_WAIT
+    # frames late, and until then the segmenter says that it is confirming its first model.
+    from ms_ros.core.online import _FIRST_MODEL_WAIT
+    scene = make_scene(n_frames=30, seed=2, enter=(0, 0, 0), leave=(None, None, None))
+    truth_by_u = {u: int(t) for us, ts in zip(scene.u, scene.truth)
+                  for u, t in zip(us.astype(np.float32).tolist(), ts)}
+
+    class Flipping(Oracle):
+        fits = 0
+
+        def fit(self, X, sigma=None):
+            super().fit(X, sigma)
+            Flipping.fits += 1
+            if Flipping.fits % 2:
+                self.labels_ = np.minimum(self.labels_, 1)      # two objects, then three, ...
+            return self
+
+    seg = OnlineSegmenter(segmenter_factory=lambda **p: Flipping(truth_by_u, np.random.default_rng(0)),
+                          min_frames=10, compute_poses=False)
+    confirming = []
+    first = None
+    for f in range(len(scene.ids)):
+        out = seg.process(scene.ids[f], scene.u[f], scene.v[f], None, scene.stamps[f])
+        confirming.append(seg.confirming_first_model)
+        if out is not None and first is None:
+            first = f
+    assert first == 9 + _FIRST_MODEL_WAIT
+    assert confirming[9:first] == [True] * _FIRST_MODEL_WAIT and not any(confirming[first:])

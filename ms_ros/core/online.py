@@ -580,6 +580,11 @@ class OnlineSegmenter:
             self._view_counts.clear()
 
     @property
+    def confirming_first_model(self):
+        """Whether labels are withheld until successive fits agree on the object count (first_model_fits)."""
+        return not self._publishing and self.window.fill >= self.min_frames
+
+    @property
     def model_order(self):
         """Number of objects kept across fits (None before the first fit, or when n_objects is given)."""
         return self._order

@@ -361,6 +361,9 @@ class SegmentationNode(Node):
         level, message = 0, 'ok'
         if fill < seg.min_frames:
             level, message = 0, f'filling window ({fill}/{seg.min_frames} frames)'
+        elif seg.confirming_first_model:
+            level, message = 0, (f'confirming the first model ({seg.first_model_fits} fits to agree on '
+                                 'the object count)')
         if self.queue.dropped or errors:
             level, message = 1, f'{self.queue.dropped} frames dropped (segmenter slower than input), ' \
                                 f'{errors} segmenter errors'
