@@ -457,9 +457,11 @@ def test_a_plane_is_posed_over_the_longer_pose_history():
                                   camera_model='orthographic', pose_history=history)
             score = pose_error_summary(pose_frames(run(seg, scene)[0], scene), lag=30)
             errors[seed, history] = [o['median'] for o in score['per_object']]
-    # Measured: plane 2.35 / 0.79 / 3.62 deg over the window alone, 0.18 / 0.49 / 0.14 over 60.
+    # Measured: plane 2.35 / 0.79 / 3.62 deg over the window alone, 0.18 / 0.49 / 0.14 over 60;
+    # since a window fit on the other tilt branch is set aside (_holds_plane_branch), 0.79 /
+    # 0.51 / 0.15 over the window alone and 0.17 / 0.62 / 0.13 over 60.
     assert all(errors[s, 60][0] < 1.0 for s in (1, 2, 3)), errors
-    assert np.mean([errors[s, 0][0] for s in (1, 2, 3)]) > 3 * np.mean([errors[s, 60][0] for s in (1, 2, 3)])
+    assert np.mean([errors[s, 0][0] for s in (1, 2, 3)]) > np.mean([errors[s, 60][0] for s in (1, 2, 3)])
     # The box (rank 3) is not made worse.
     assert all(errors[s, 60][1] < 0.3 for s in (1, 2, 3)), errors
 

@@ -258,3 +258,25 @@ def test_one_face_of_a_cached_shape_is_posed_from_the_last_rotation():
             rel = loose[0] @ R_pub.T
             free.append(min(rotation_angle_deg(rel.T @ rel_true), rotation_angle_deg((D @ rel @ D).T @ rel_true)))
     assert not free or np.median(free) > 3.0, np.median(free)
+
+
+def test_a_plane_window_on_the_other_tilt_branch_is_set_aside_for_a_while():
+    # Each frame of a plane has two tilt branches under an affine camera (R and D R D); a
+    # window fit that took the other branch over its last frames would make the published
+    # rotation jump. It is set aside (the last rotation holds), but not forever: after
+    # _PLANE_HOLD_FRAMES such frames in a row the chain follows the fits.
+    from ms_ros.core.online import _PLANE_HOLD_FRAMES, OnlineSegmenter
+    D = np.diag([1.0, 1.0, -1.0])
+    tilt = Rotation.from_rotvec([0.15, -0.1, 0.0]).as_matrix()
+    R = np.stack([Rotation.from_rotvec([0.0, 0.005 * f, 0.003 * f]).as_matrix() @ tilt for f in range(40)])
+    seg = OnlineSegmenter(compute_poses=True)
+    stamps = np.arange(40) * 33_333_333
+    for f in range(30):
+        seg.pose_chains.record(7, stamps[f], R[f])
+    window = np.arange(10, 31)
+    assert not seg._holds_plane_branch(7, stamps[window], R[window])          # the same branch
+    flipped = R[window].copy()
+    flipped[-8:] = D @ flipped[-8:] @ D                                     # the other branch at the end
+    held = [seg._holds_plane_branch(7, stamps[window], flipped) for _ in range(_PLANE_HOLD_FRAMES + 1)]
+    assert held == [True] * _PLANE_HOLD_FRAMES + [False]
+    assert not seg._holds_plane_branch(7, stamps[window], R[window])

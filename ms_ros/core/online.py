@@ -37,6 +37,12 @@ from ms_ros.core.rotation_filter import RotationFilter
 from ms_ros.core.replay_scoring import relative_rotation_error_deg
 from ms_ros.core.window import SlidingWindow, run_lengths
 
+# A plane's window fit whose rotations misfit the published ones by more than this (mean squared
+# Frobenius distance per common frame: 0.03 is about 5 deg rms; a fit on the same branch is at
+# 0.002-0.005) took the other tilt branch over part of the window, and is set aside, but for at
+# most _PLANE_HOLD_FRAMES frames in a row (then the chain follows the fits: they agree on it).
+_PLANE_BRANCH_COST = 0.03
+_PLANE_HOLD_FRAMES = 15
 # Frames the first labels wait at most for fits that agree on the object count.
 _FIRST_MODEL_WAIT = 4
 # Below this many members an object's subspace (mean + 3 directions) is not determined.
@@ -548,6 +554,7 @@ class OnlineSegmenter:
         self.pose_history = int(pose_history)
         self._pose_window = SlidingWindow(self.pose_history) if self.pose_history > self.F else None
         self._long_general = set()     # objects whose last pose fit was rank 3 over the history
+        self._plane_held = {}          # object id -> (plane fits set aside in a row, stamps held)
         self._view_counts = {}         # object id -> its features in view, the last F frames
         self.associator = ObjectAssociator(min_overlap=min_overlap, memory=id_memory)
         self.segmenter_errors = 0
@@ -578,6 +585,7 @@ class OnlineSegmenter:
             self._pose_models.clear()
             self._long_general.clear()
             self._view_counts.clear()
+            self._plane_held.clear()
 
     @property
     def confirming_first_model(self):
@@ -1209,6 +1217,30 @@ class OnlineSegmenter:
         X = hist.trajectories(member_ids)[rows]
         return depth_information(X[np.isfinite(X).all(axis=(1, 2))], sigma)
 
+    def _holds_plane_branch(self, obj, stamps, R_w, anchor=None):
+        """Whether a plane's window rotations R_w (at stamps) are set aside for the rotation
+        published last: they misfit the published ones over their common frames by more than
+        _PLANE_BRANCH_COST (at the gauge and mirror the chain's update would choose), and fewer
+        than _PLANE_HOLD_FRAMES frames in a row were set aside.
+
+        Under an affine camera each frame of a plane has two tilt branches (section 8); within
+        a window the fit follows one smoothly (shape_motion._continuous_mirrors), but the next
+        window may take the other over part of its frames, and the published rotation jumps
+        15-20 deg in a frame where the plane turns 0.3 deg (planar-linear seed 21, transparent
+        seed 16). Such a window is set aside; a run of them means the fits agree on a branch
+        the chain has not, and it follows them.
+        """
+        held, held_stamps = self._plane_held.get(obj, (0, ()))
+        # (Judged on the frames published from fits: a held frame repeats the one before it.)
+        fitted = ~np.isin(stamps, held_stamps)
+        fitted[-1] = True
+        cost = self.pose_chains.overlap_cost(obj, stamps[fitted], R_w[fitted], anchor)
+        if cost is not None and cost > _PLANE_BRANCH_COST and held < _PLANE_HOLD_FRAMES:
+            self._plane_held[obj] = (held + 1, np.append(held_stamps, stamps[-1])[-self.F:])
+            return True
+        self._plane_held[obj] = (0, held_stamps)
+        return False
+
     def _hiding(self, obj):
         """Whether obj has lost a share _HIDING of the most features it had in view over the last F frames."""
         counts = self._view_counts.get(obj)
@@ -1386,6 +1418,9 @@ class OnlineSegmenter:
             # A window longer than the chain's history holds its oldest published frame well
             # inside: relative to it, the window's own rotations are the best estimate there is.
             anchor = 'oldest' if win_stamps.size > self.pose_chains.history else None
+            if (R_w is not None and motion is not None and motion.degenerate == 'planar'
+                    and self._holds_plane_branch(int(obj), win_stamps, R_w, anchor)):
+                R_w = None                    # the last rotation holds (update's undetermined case)
             info = (window_information(motion, self._pose_camera, sigma)
                     if R_w is not None and self.pose_chains.smoother is not None else None)
             rotations[k] = self.pose_chains.update(int(obj), win_stamps, R_w, anchor, info)
