@@ -136,10 +136,14 @@ class Oracle:
         return self
 
 
+def _truth_by_u(scene):
+    """{float32 u coordinate: true object}: what survives a trip through a PointCloud2."""
+    return {u: int(t) for us, ts in zip(scene.u, scene.truth)
+            for u, t in zip(us.astype(np.float32).tolist(), ts)}
+
+
 def oracle_factory(scene, flip=0.0, seed=0):
-    # Keyed by float32 coordinates: what survives a trip through a PointCloud2.
-    truth_by_u = {u: int(t) for us, ts in zip(scene.u, scene.truth)
-                  for u, t in zip(us.astype(np.float32).tolist(), ts)}
+    truth_by_u = _truth_by_u(scene)
     rng = np.random.default_rng(seed)
     return lambda **params: Oracle(truth_by_u, rng, flip, **params)
 
@@ -775,30 +779,31 @@ def test_a_strong_gain_adds_an_object_despite_the_silhouette_of_three_groups():
     assert seg._window_order(orders(0.80, rss3), N, T)[0] == 3
 
 
+def _joining_factory(scene, join):
+    """Oracle factory whose n-th fit (from 1) joins true bodies 1 and 2 when join(n) holds."""
+    truth_by_u = _truth_by_u(scene)
+    fits = [0]
+
+    class Joining(Oracle):
+        def fit(self, X, sigma=None):
+            super().fit(X, sigma)
+            fits[0] += 1
+            if join(fits[0]):
+                truth = np.array([truth_by_u[u] for u in X[-1, :, 0].astype(np.float32).tolist()])
+                self.labels_ = np.minimum(truth, 1)
+            return self
+    return lambda **params: Joining(truth_by_u, np.random.default_rng(0))
+
+
 def test_labels_wait_for_a_second_fit_that_agrees_on_the_number_of_objects():
     # The first window is the shortest: its fit may join two bodies, and when the next fit
     # splits them the joined group's id stays with one body and the other's features switch.
     # Labels start once two successive fits agree on the count (first_model_fits), so that
     # first model is never published.
     scene = make_scene(n_frames=40, seed=1, enter=(0, 0, 0), leave=(None, None, None))
-    truth_by_u = {u: int(t) for us, ts in zip(scene.u, scene.truth)
-                  for u, t in zip(us.astype(np.float32).tolist(), ts)}
-
-    class JoinedFirst(Oracle):
-        fits = 0
-
-        def fit(self, X, sigma=None):
-            super().fit(X, sigma)
-            JoinedFirst.fits += 1
-            if JoinedFirst.fits == 1:          # bodies 1 and 2 as one
-                truth = np.array([truth_by_u[u] for u in X[-1, :, 0].astype(np.float32).tolist()])
-                self.labels_ = np.minimum(truth, 1)
-            return self
-
     outcomes = {}
     for fits in (1, 2):
-        JoinedFirst.fits = 0
-        seg = OnlineSegmenter(segmenter_factory=lambda **p: JoinedFirst(truth_by_u, np.random.default_rng(0)),
+        seg = OnlineSegmenter(segmenter_factory=_joining_factory(scene, lambda n: n == 1),
                               min_frames=10, compute_poses=False, first_model_fits=fits)
         results, missing = run(seg, scene)
         outcomes[fits] = (missing, summary(results)[1], results[0][0].object_ids.size)
@@ -813,20 +818,7 @@ def test_the_wait_for_a_confirmed_first_model_is_visible_and_bounded():
     # frames late, and until then the segmenter says that it is confirming its first model.
     from ms_ros.core.online import _FIRST_MODEL_WAIT
     scene = make_scene(n_frames=30, seed=2, enter=(0, 0, 0), leave=(None, None, None))
-    truth_by_u = {u: int(t) for us, ts in zip(scene.u, scene.truth)
-                  for u, t in zip(us.astype(np.float32).tolist(), ts)}
-
-    class Flipping(Oracle):
-        fits = 0
-
-        def fit(self, X, sigma=None):
-            super().fit(X, sigma)
-            Flipping.fits += 1
-            if Flipping.fits % 2:
-                self.labels_ = np.minimum(self.labels_, 1)      # two objects, then three, ...
-            return self
-
-    seg = OnlineSegmenter(segmenter_factory=lambda **p: Flipping(truth_by_u, np.random.default_rng(0)),
+    seg = OnlineSegmenter(segmenter_factory=_joining_factory(scene, lambda n: n % 2 == 1),   # 2, 3, 2, ...
                           min_frames=10, compute_poses=False)
     confirming = []
     first = None

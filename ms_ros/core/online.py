@@ -243,25 +243,26 @@ def _best_merge(W, labels, k, d=3, release=True):
     """(labels, mean squared subspace distance, subspace silhouette) of the best k - 1 group
     labelling made by merging two of the k groups and refining (K-subspaces; release: letting
     go of captured parts, _refined); None if none is."""
+    def scored(lab):
+        D = subspace.affine_subspace_distances(W, lab, k - 1, d)
+        n = int(np.count_nonzero(lab >= 0))
+        return lab, subspace.total_distance(D, lab) / n if n else np.inf, D
+
     best = None
     for a in range(k):
         for b in range(a + 1, k):
             merged = np.where(labels == b, a, labels)
-            # (The best merge only lets go of a captured part, below: the search stays cheap.)
-            merged = _refined(W, np.where(merged > b, merged - 1, merged), k - 1, d, release=False)
-            D = subspace.affine_subspace_distances(W, merged, k - 1, d)
-            n = int(np.count_nonzero(merged >= 0))
-            rss = subspace.total_distance(D, merged) / n if n else np.inf
-            if np.isfinite(rss) and (best is None or rss < best[1]):
-                best = (merged, rss, D)
+            # (Only the best merge lets go of a captured part, below: the search stays cheap.)
+            cand = scored(_refined(W, np.where(merged > b, merged - 1, merged), k - 1, d, release=False))
+            if np.isfinite(cand[1]) and (best is None or cand[1] < best[1]):
+                best = cand
     if best is None:
         return None
+    if release:
+        released = ksubspaces.release_captured(W, best[0], k - 1, min(d, W.shape[0] - 1))
+        if released is not best[0]:
+            best = scored(released)
     merged, rss, D = best
-    released = ksubspaces.release_captured(W, merged, k - 1, min(d, W.shape[0] - 1)) if release else merged
-    if released is not merged:
-        D = subspace.affine_subspace_distances(W, released, k - 1, d)
-        n = max(int(np.count_nonzero(released >= 0)), 1)
-        merged, rss = released, subspace.total_distance(D, released) / n
     return merged, rss, float(subspace.subspace_silhouette(D, merged))
 
 
