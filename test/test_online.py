@@ -341,7 +341,9 @@ def test_an_object_whose_tracks_are_all_young_stays_in_the_fit(monkeypatch):
     assert error < 0.1 and fewest == 3, (error, fewest)
     monkeypatch.setattr(online, '_OBJECT_COVERAGE', 0.0)
     error, fewest = third_body_error()
-    assert error > 0.25 and fewest < 3, (error, fewest)      # measured: 0.31, two objects
+    # (Measured: 0.37. It drops out of fits and comes back at once, as an object that left the
+    # view a moment ago does, so the count of objects alone no longer shows it.)
+    assert error > 0.25, (error, fewest)
 
 
 @pytest.mark.parametrize('mode', ['thread', 'process'])

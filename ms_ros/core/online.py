@@ -47,6 +47,16 @@ _PLANE_HOLD_FRAMES = 15
 _FIRST_MODEL_WAIT = 4
 # Below this many members an object's subspace (mean + 3 directions) is not determined.
 _MIN_MEMBERS = 5
+# Fewest frames over which a new object and a hidden one are compared (_shares_motion).
+_REJOIN_SPAN = 5
+# How much better a new object must fit a hidden one than any other (_shares_motion): the far
+# box of the occlusion scene re-emerging fits its old tracks at 0.7 noise, the near box at 1.4.
+_REJOIN_MARGIN = 1.5
+# Joint misfit (in noise units) of two track sets of one body: measured 0.5-0.9; two bodies
+# 1.0-1.5 over 6-7 frames (the margin tells those apart), 3.4 over 20.
+_REJOIN_MISFIT = 1.5
+# Share of its most tracks an object needs in view for its image footprint to be remembered.
+_FOOTPRINT_SHARE = 0.8
 # Tracks an object needs over a span for its rotation over that span (C-K section 2.2).
 _POSE_MEMBERS = 6
 
@@ -576,6 +586,9 @@ class OnlineSegmenter:
         self._order = None                         # object count kept across fits (None = none yet)
         self._order_vote = (None, 0, 0)            # (proposed count, successive fits, first frame)
         self._confirmed = 0                        # object count last reached on strong evidence
+        self._left = (0, -1)                       # (object count before one left the view, frame)
+        self._vanished = {}                        # object id gone from the model -> frame it went
+        self._footprint = {}                       # object id -> (lo, hi, image velocity, frame): _record_footprints
         self._order_since = 0                      # frame of the first model
         self._object_peak = {}                     # object id -> most features a fit gave it
         self._agreeing_fits = (0, None)            # (successive fits with one object count, it)
@@ -698,6 +711,11 @@ class OnlineSegmenter:
                 r = np.sort(run[last == obj])
                 if r.size >= 2 * _MIN_MEMBERS:
                     ok &= r.size - np.searchsorted(r, spans, side='left') >= _OBJECT_COVERAGE * r.size
+            # Nor most of the tracks no object explains (old enough to have been tested, and
+            # failed): an object coming out from behind another, or entering, is made of them.
+            r = np.sort(run[(last < 0) & (run >= self.min_track_frames)])
+            if r.size >= 2 * _MIN_MEMBERS:
+                ok &= r.size - np.searchsorted(r, spans, side='left') >= _OBJECT_COVERAGE * r.size
         good = np.flatnonzero(ok)
         T = int(spans[good[0]]) if good.size else self.min_track_frames
         held = self._held(win_ids, run)
@@ -792,9 +810,13 @@ class OnlineSegmenter:
             for obj, n in enumerate(sizes):
                 if n:
                     self._object_peak[obj] = max(self._object_peak.get(obj, 0), int(n))
+            self._record_footprints(ids_sel, fitted_obj, sizes)
         # Only objects of the model are remembered (ids are never reused: the dict stays small).
         current = set(self._member_obj.tolist())
         self._object_peak = {o: n for o, n in self._object_peak.items() if o in current}
+        # Objects gone from the model are remembered for F frames: one may come back (_rejoin_hidden).
+        self._vanished.update({int(o): self._frames for o in before - current if o >= 0})
+        self._footprint = {o: fp for o, fp in self._footprint.items() if o in current or o in self._vanished}
         self._fit_frames = T
         k = int(np.unique(fitted_obj[fitted_obj >= 0]).size)
         n, last = self._agreeing_fits
@@ -816,38 +838,148 @@ class OnlineSegmenter:
         return self._epipolar_tracks(X, sigma), near
 
     def _rejoin_hidden(self, ids_sel, fitted_obj, before, held_ids, held_obj, T):
-        """Object ids of a fit, where a new object is a held one coming back: it takes the held id.
+        """Object ids of a fit, where a new object is a hidden one coming back: it takes its id.
 
         An object hidden down to a few tracks keeps its id on them (_held); its tracks born
-        when it comes back form a new object in the fit. When the held tracks lie in that new
-        object's affine subspace over the fit's frames (within assign_threshold times its own
-        noise, as a feature joins an object in _label), the new object is the held one.
+        when it comes back form a new object in the fit. The new object is the hidden one
+        (held, or gone from the model in the last F frames) when the two share one rigid
+        motion: over the longest span of the window where each has _MIN_MEMBERS complete
+        tracks, one's tracks lie in the other's affine subspace (_shares_motion), or the held
+        tracks lie in the new object's over the fit's frames (within assign_threshold times its
+        own noise, as a feature joins an object in _label).
         """
-        if held_ids.size == 0:
+        current = set(int(o) for o in fitted_obj[fitted_obj >= 0])
+        self._vanished = {o: f for o, f in self._vanished.items()
+                          if self._frames - f <= self.F and o not in current}
+        hidden = sorted(set(int(h) for h in held_obj[held_obj >= 0]) | set(self._vanished))
+        new_objs = [o for o in sorted(current) if o not in before]
+        if not hidden or not new_objs:
             return fitted_obj
         fitted_obj = fitted_obj.copy()
-        for new in [int(o) for o in np.unique(fitted_obj[fitted_obj >= 0]) if int(o) not in before]:
+        win_ids = self.window.ids
+        remembered = self.associator.lookup(win_ids)
+        for new in new_objs:
             group = ids_sel[fitted_obj == new]
-            for held in [int(h) for h in np.unique(held_obj[held_obj >= 0])]:
-                if group.size >= 2 * _MIN_MEMBERS and self._fits_subspace(group, held_ids[held_obj == held], T):
-                    fitted_obj[fitted_obj == new] = held
-                    self.associator.rename(new, held)
+            if group.size < _MIN_MEMBERS:
+                continue
+            others = [ids_sel[fitted_obj == o] for o in sorted(current) if o != new]
+            for old in hidden:
+                held = held_ids[held_obj == old]
+                tracks = np.union1d(win_ids[remembered == old], held)
+                tracks = np.setdiff1d(tracks, group)
+                if ((self._near_footprint(group, old) and self._shares_motion(group, tracks, others))
+                        or (held.size and self._fits_subspace(group, held, T))):
+                    fitted_obj[fitted_obj == new] = old
+                    self.associator.rename(new, old)
+                    self._vanished.pop(old, None)
+                    hidden.remove(old)
                     break
         return fitted_obj
+
+    def _record_footprints(self, ids_sel, fitted_obj, sizes):
+        """Remember, for each object of a fit with most of its tracks (_FOOTPRINT_SHARE of its
+        peak) in view, the box its tracks fill in the newest frame and their image velocity."""
+        X = self.window.trajectories(ids_sel)[-2:]
+        for obj, n in enumerate(sizes):
+            if n < max(_MIN_MEMBERS, _FOOTPRINT_SHARE * self._object_peak.get(obj, 0)):
+                continue
+            now = X[-1, fitted_obj == obj]
+            now = now[np.isfinite(now[:, 0])]
+            if now.shape[0] < _MIN_MEMBERS:
+                continue
+            step = X[-1, fitted_obj == obj] - X[0, fitted_obj == obj]
+            step = step[np.isfinite(step[:, 0])]
+            velocity = np.median(step, axis=0) if step.shape[0] else np.zeros(2)
+            self._footprint[obj] = (now.min(axis=0), now.max(axis=0), velocity, self._frames)
+
+    def _near_footprint(self, a_ids, obj):
+        """Whether the tracks a_ids are now where object obj was last seen whole: within the box
+        its tracks filled then (_record_footprints), widened by half its size and moved on by its
+        image velocity since. (Two objects translating alike, one leaving the view and one
+        entering it far away, share a motion over a window; not a place.)"""
+        if obj not in self._footprint:
+            return False
+        lo, hi, velocity, frame = self._footprint[obj]
+        now = self.window.trajectories(a_ids)[-1]
+        now = now[np.isfinite(now[:, 0])]
+        if now.shape[0] == 0:
+            return False
+        centre = np.median(now, axis=0)
+        # (Extrapolated at most the box's larger side: image velocities of a frame do not last.)
+        reach = float(np.max(hi - lo))
+        shift = np.clip(velocity * (self._frames - frame), -reach, reach)
+        margin = 0.5 * (hi - lo)
+        return bool(np.all(centre >= lo - margin + np.minimum(shift, 0))
+                    and np.all(centre <= hi + margin + np.maximum(shift, 0)))
+
+    def _shares_motion(self, a_ids, b_ids, others=()):
+        """Whether the tracks a_ids and b_ids move as one rigid body, and a_ids as no other:
+        over the longest span of the window (at least _REJOIN_SPAN frames) where each set has
+        _MIN_MEMBERS complete tracks, both lie in the 3-D affine subspace of both together
+        (Costeira-Kanade eq. 3: one rigid body's trajectories span at most four dimensions;
+        _joint_misfit within _REJOIN_MISFIT), and _REJOIN_MARGIN times better than a_ids
+        with any of the track sets `others` over that span (over a few frames smooth motions
+        look alike: a near tie is no evidence)."""
+        span = self._common_span(a_ids, b_ids)
+        if span is None:
+            return False
+        misfit = self._joint_misfit(a_ids, b_ids, span)
+        if not misfit <= _REJOIN_MISFIT:
+            return False
+        return all(_REJOIN_MARGIN * misfit <= self._joint_misfit(a_ids, c_ids, span) for c_ids in others)
+
+    def _common_span(self, a_ids, b_ids):
+        """(first row, length) of the longest (then newest) span of the window where a_ids and
+        b_ids each have _MIN_MEMBERS complete tracks; None if shorter than _REJOIN_SPAN."""
+        if a_ids.size < _MIN_MEMBERS or b_ids.size < _MIN_MEMBERS:
+            return None
+        seen = np.isfinite(self.window.trajectories(np.concatenate([a_ids, b_ids]))).all(axis=2)
+        n, na = seen.shape[0], a_ids.size
+        missing = np.vstack([np.zeros((1, seen.shape[1]), np.int64), np.cumsum(~seen, axis=0)])
+        for length in range(n, _REJOIN_SPAN - 1, -1):
+            for s in range(n - length, -1, -1):
+                full = missing[s + length] == missing[s]
+                if full[:na].sum() >= _MIN_MEMBERS and full[na:].sum() >= _MIN_MEMBERS:
+                    return s, length
+        return None
+
+    def _joint_misfit(self, a_ids, b_ids, span):
+        """How far the complete tracks of a_ids and of b_ids over span lie from one 3-D affine
+        subspace: the larger median track distance of the two sets, in units of the noise
+        either set leaves alone (inf when one has fewer than _MIN_MEMBERS complete tracks)."""
+        s, length = span
+        X = self.window.trajectories(np.concatenate([a_ids, b_ids]))[s:s + length]
+        full = np.isfinite(X).all(axis=(0, 2))
+        na = a_ids.size
+        if full[:na].sum() < _MIN_MEMBERS or full[na:].sum() < _MIN_MEMBERS:
+            return np.inf
+        W = np.concatenate([X[..., 0], X[..., 1]], axis=0)
+        Wa, Wb = W[:, :na][:, full[:na]], W[:, na:][:, full[na:]]
+        # Jointly: each set alone may show one face of the body (a plane, 2-D).
+        noise = max(_affine_basis(Wa, 3, self.noise_floor)[2], _affine_basis(Wb, 3, self.noise_floor)[2])
+        joint = np.concatenate([Wa, Wb], axis=1)
+        return max(self._subspace_misfit(joint, Wa), self._subspace_misfit(joint, Wb)) / noise
+
+    def _subspace_misfit(self, Wg, Wo):
+        """Median rms distance (px) of the trajectories Wo from the 3-D affine subspace of Wg (2L x n)."""
+        mean, U, _ = _affine_basis(Wg, 3, self.noise_floor)
+        r = (Wo - mean[:, None]) - U @ (U.T @ (Wo - mean[:, None]))
+        return float(np.median(np.sqrt(np.sum(r ** 2, axis=0) / Wg.shape[0])))
+
+    def _in_subspace(self, Wg, Wo):
+        """Whether the median trajectory of Wo lies in the 3-D affine subspace of Wg (both 2L x n)
+        within assign_threshold times the noise Wg's own tracks leave."""
+        return self._subspace_misfit(Wg, Wo) <= self.assign_threshold * _affine_basis(Wg, 3, self.noise_floor)[2]
 
     def _fits_subspace(self, group_ids, other_ids, T):
         """Whether the tracks other_ids lie in the affine subspace of group_ids over the last T frames."""
         X = self.window.trajectories(np.concatenate([group_ids, other_ids]))[-T:]
         seen = np.isfinite(X).all(axis=(0, 2))
         n = group_ids.size
-        if seen[:n].sum() < 2 * _MIN_MEMBERS or not seen[n:].any():
+        if seen[:n].sum() < _MIN_MEMBERS or not seen[n:].any():
             return False
         W = np.concatenate([X[..., 0], X[..., 1]], axis=0)
-        Wg, Wo = W[:, :n][:, seen[:n]], W[:, n:][:, seen[n:]]
-        mean, U, noise = _affine_basis(Wg, 3, self.noise_floor)
-        r = (Wo - mean[:, None]) - U @ (U.T @ (Wo - mean[:, None]))
-        rms = np.sqrt(np.sum(r ** 2, axis=0) / W.shape[0])
-        return bool(np.median(rms) <= self.assign_threshold * noise)
+        return self._in_subspace(W[:, :n][:, seen[:n]], W[:, n:][:, seen[n:]])
 
     def _held(self, win_ids, run):
         """Window columns whose label is held rather than refitted: the last tracked features of an
@@ -991,6 +1123,7 @@ class OnlineSegmenter:
         if self._order is not None and k_w < self._order:
             if in_view < self._order:
                 # An object left the view: fewer objects at once (but never below the window's).
+                self._left = (self._order, self._frames)
                 k_w, strong = max(k_w, in_view), True
             elif all((raw if k < self._confirmed else checked).get(k, 0.0) >= self.order_gain
                      for k in range(k_w, self._order)):
@@ -1014,6 +1147,10 @@ class OnlineSegmenter:
             # Persistence in frames, so a slow background fit does not delay the change further
             # (but always at least two fits agreeing).
             lasted = count >= need or (count >= 2 and self._frames - first + 1 >= need)
+            # An object that left the view a moment ago coming back (out from behind another)
+            # is no new object: it needs no persistence.
+            back = self._order < k_w <= self._left[0] and self._frames - self._left[1] <= self.F
+            lasted = lasted or back
             if lasted or strong or gone:
                 self._order, count = k_w, 0
             self._order_vote = (k_w, count, first)
