@@ -280,3 +280,30 @@ def test_a_plane_window_on_the_other_tilt_branch_is_set_aside_for_a_while():
     held = [seg._holds_plane_branch(7, stamps[window], flipped) for _ in range(_PLANE_HOLD_FRAMES + 1)]
     assert held == [True] * _PLANE_HOLD_FRAMES + [False]
     assert not seg._holds_plane_branch(7, stamps[window], R[window])
+
+
+def test_a_window_fit_that_would_jump_the_rotation_is_set_aside_for_a_while():
+    # A fit of the few tracks left of a hiding object can be far off: chained on, the published
+    # rotation would turn 13 deg in a frame where the object turns 0.3. It is set aside (the last
+    # rotation holds), for at most _PLANE_HOLD_FRAMES frames in a row; a fit that turns the
+    # object as fast as it has been turning is not.
+    from ms_ros.core.online import _PLANE_HOLD_FRAMES, _POSE_JUMP_DEG, OnlineSegmenter
+    R = np.stack([Rotation.from_rotvec([0.0, 0.005 * f, 0.003 * f]).as_matrix() for f in range(40)])
+    seg = OnlineSegmenter(compute_poses=True)
+    stamps = np.arange(40) * 33_333_333
+    for f in range(30):
+        seg.pose_chains.record(7, stamps[f], R[f])
+    window = np.arange(22, 31)
+    assert not seg._jumps(7, stamps[window], R[window])                      # on track
+    off = R[window].copy()
+    off[-1] = Rotation.from_rotvec([0.23, 0.0, 0.0]).as_matrix() @ off[-1]   # 13 deg off
+    held = [seg._jumps(7, stamps[window], off) for _ in range(_PLANE_HOLD_FRAMES + 1)]
+    assert held == [True] * _PLANE_HOLD_FRAMES + [False]
+    # An agile object (turning 8 deg a frame) may turn as much in the next frame.
+    fast = np.stack([Rotation.from_rotvec([0.14 * f, 0.0, 0.0]).as_matrix() for f in range(40)])
+    for f in range(30):
+        seg.pose_chains.record(8, stamps[f], fast[f])
+    assert 0.14 * 180 / np.pi > _POSE_JUMP_DEG
+    assert not seg._jumps(8, stamps[window], fast[window])
+    # Nor is a fit whose frames do not follow the last published one (nothing to compare).
+    assert not seg._jumps(7, stamps[window + 2], off)

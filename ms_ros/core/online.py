@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from ms_ros.core import epipolar, ksubspaces, subspace
 from ms_ros.core.anchored_adjustment import adjust_kept_frames
@@ -43,6 +44,10 @@ from ms_ros.core.window import SlidingWindow, run_lengths
 # most _PLANE_HOLD_FRAMES frames in a row (then the chain follows the fits: they agree on it).
 _PLANE_BRANCH_COST = 0.03
 _PLANE_HOLD_FRAMES = 15
+# Turn (deg) in one frame beyond a window fit's own that sets the fit aside (_jumps).
+_POSE_JUMP_DEG = 5.0
+_JUMP_RATE_FRAMES = 5
+_JUMP_SPAN = 10
 # Frames the first labels wait at most for fits that agree on the object count.
 _FIRST_MODEL_WAIT = 4
 # Below this many members an object's subspace (mean + 3 directions) is not determined.
@@ -51,7 +56,7 @@ _MIN_MEMBERS = 5
 _REJOIN_SPAN = 5
 # How much better a new object must fit a hidden one than any other (_shares_motion): the far
 # box of the occlusion scene re-emerging fits its old tracks at 0.7 noise, the near box at 1.4.
-_REJOIN_MARGIN = 1.5
+_REJOIN_MARGIN = 1.1
 # Joint misfit (in noise units) of two track sets of one body: measured 0.5-0.9; two bodies
 # 1.0-1.5 over 6-7 frames (the margin tells those apart), 3.4 over 20.
 _REJOIN_MISFIT = 1.5
@@ -566,6 +571,7 @@ class OnlineSegmenter:
         self._pose_window = SlidingWindow(self.pose_history) if self.pose_history > self.F else None
         self._long_general = set()     # objects whose last pose fit was rank 3 over the history
         self._plane_held = {}          # object id -> (plane fits set aside in a row, stamps held)
+        self._jump_held = {}           # object id -> window fits set aside in a row (_jumps)
         self._view_counts = {}         # object id -> its features in view, the last F frames
         self.associator = ObjectAssociator(min_overlap=min_overlap, memory=id_memory)
         self.segmenter_errors = 0
@@ -600,6 +606,7 @@ class OnlineSegmenter:
             self._long_general.clear()
             self._view_counts.clear()
             self._plane_held.clear()
+            self._jump_held.clear()
 
     @property
     def confirming_first_model(self):
@@ -842,11 +849,11 @@ class OnlineSegmenter:
 
         An object hidden down to a few tracks keeps its id on them (_held); its tracks born
         when it comes back form a new object in the fit. The new object is the hidden one
-        (held, or gone from the model in the last F frames) when the two share one rigid
-        motion: over the longest span of the window where each has _MIN_MEMBERS complete
-        tracks, one's tracks lie in the other's affine subspace (_shares_motion), or the held
-        tracks lie in the new object's over the fit's frames (within assign_threshold times its
-        own noise, as a feature joins an object in _label).
+        (held, or gone from the model in the last F frames) when it is where that one was last
+        seen whole (_near_footprint) and the two move as one body and the new one as no other
+        object of the fit (_shares_motion), or when the held tracks lie in the new object's
+        affine subspace over the fit's frames (within assign_threshold times its own noise, as
+        a feature joins an object in _label).
         """
         current = set(int(o) for o in fitted_obj[fitted_obj >= 0])
         self._vanished = {o: f for o, f in self._vanished.items()
@@ -1379,6 +1386,34 @@ class OnlineSegmenter:
         self._plane_held[obj] = (0, held_stamps)
         return False
 
+    def _jumps(self, obj, stamps, R_w, anchor=None):
+        """Whether a window fit would turn obj's published rotation in one frame by more than
+        _POSE_JUMP_DEG beyond its mean turn a frame over the last _JUMP_RATE_FRAMES published;
+        then the last rotation holds, for at most _PLANE_HOLD_FRAMES frames in a row. (Asked
+        only of short fits, at most _JUMP_SPAN frames, of hiding objects: a long fit's or one
+        in full view's large step is mostly the chain mended. Asked of every fit, transparent
+        seed 19's plane went 0.9 -> 3.7 deg, three-bodies 6 1.1 -> 3.0; of hiding objects'
+        fits of any span, the leaving box of enter-leave 26 1.4 -> 13.6.)
+
+        A fit of the few tracks left of a hiding object, or of the first frames of one coming
+        back, can be far off and be chained onto published frames that were held: occlusion
+        seed 11's far box turned 13 deg in a frame where it turns 0.3, from 7 tracks over 8
+        frames, and kept the offset after it came back.
+        """
+        held = self._jump_held.get(obj, 0)
+        last, published = self.pose_chains.published(obj)
+        if (held >= _PLANE_HOLD_FRAMES or last.size <= _JUMP_RATE_FRAMES or stamps.size < 2
+                or last[-1] != stamps[-2]):
+            self._jump_held[obj] = 0
+            return False
+        step = self.pose_chains.step_deg(obj, stamps, R_w, anchor)
+        # (The chain's recent turn, not the fit's own: a fit that far off jumps within itself.)
+        rate = np.degrees(Rotation.from_matrix(
+            published[-1] @ published[-1 - _JUMP_RATE_FRAMES].T).magnitude()) / _JUMP_RATE_FRAMES
+        jumps = step is not None and step > rate + _POSE_JUMP_DEG
+        self._jump_held[obj] = held + 1 if jumps else 0
+        return jumps
+
     def _hiding(self, obj):
         """Whether obj has lost a share _HIDING of the most features it had in view over the last F frames."""
         counts = self._view_counts.get(obj)
@@ -1559,6 +1594,9 @@ class OnlineSegmenter:
             if (R_w is not None and motion is not None and motion.degenerate == 'planar'
                     and self._holds_plane_branch(int(obj), win_stamps, R_w, anchor)):
                 R_w = None                    # the last rotation holds (update's undetermined case)
+            if (R_w is not None and win_stamps.size <= _JUMP_SPAN and self._hiding(int(obj))
+                    and self._jumps(int(obj), win_stamps, R_w, anchor)):
+                R_w = None
             info = (window_information(motion, self._pose_camera, sigma)
                     if R_w is not None and self.pose_chains.smoother is not None else None)
             rotations[k] = self.pose_chains.update(int(obj), win_stamps, R_w, anchor, info)

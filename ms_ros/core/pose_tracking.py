@@ -244,19 +244,30 @@ class RotationChains:
         if R_w is None:
             R = next(reversed(chain.values())) if chain else np.eye(3)
         else:
-            R_w = np.asarray(R_w, float)
-            aligned = self._alignment(chain, stamps, R_w, anchor)
-            if aligned is None:
-                R = R_w[-1]
-                self.last_window = (R_w[-1], False)
-            else:
-                _, G, mirror, _ = aligned
-                newest_R = _MIRROR @ R_w[-1] @ _MIRROR if mirror else R_w[-1]
-                R = _nearest_rotation((newest_R @ G)[None])[0]
-                self.last_window = (newest_R, mirror)
-                if mirror and information is not None:
-                    information = _MIRROR @ information @ _MIRROR
+            R, newest_R, mirror = self._chained(chain, stamps, np.asarray(R_w, float), anchor)
+            self.last_window = (newest_R, mirror)
+            if mirror and information is not None:
+                information = _MIRROR @ information @ _MIRROR
         return self.record(obj, newest, R, information if R_w is not None else None)
+
+    def _chained(self, chain, stamps, R_w, anchor):
+        """(rotation at stamps[-1] in the chain's gauge, the window's newest rotation under the
+        chosen depth mirror, whether that mirror is D) of window rotations R_w."""
+        aligned = self._alignment(chain, stamps, R_w, anchor)
+        if aligned is None:
+            return R_w[-1], R_w[-1], False
+        _, G, mirror, _ = aligned
+        newest_R = _MIRROR @ R_w[-1] @ _MIRROR if mirror else R_w[-1]
+        return _nearest_rotation((newest_R @ G)[None])[0], newest_R, mirror
+
+    def step_deg(self, obj, stamps, R_w, anchor=None):
+        """Angle (deg) from obj's last published rotation to the one update(stamps, R_w) would
+        chain (before the smoother); None when nothing is published yet."""
+        chain = self._chains.get(int(obj), {})
+        if not chain:
+            return None
+        R = self._chained(chain, np.asarray(stamps, np.int64), np.asarray(R_w, float), anchor)[0]
+        return float(np.degrees(Rotation.from_matrix(R @ next(reversed(chain.values())).T).magnitude()))
 
     def record(self, obj, stamp, R, information=None):
         """Publish R for obj at stamp (already in the chain's gauge), through the smoother if
