@@ -54,8 +54,10 @@ _FIRST_MODEL_WAIT = 4
 _MIN_MEMBERS = 5
 # Fewest frames over which a new object and a hidden one are compared (_shares_motion).
 _REJOIN_SPAN = 5
-# How much better a new object must fit a hidden one than any other (_shares_motion): the far
-# box of the occlusion scene re-emerging fits its old tracks at 0.7 noise, the near box at 1.4.
+# How much better a new object must fit a hidden one than any other (_shares_motion). The far
+# box of the occlusion scene coming back fits its old tracks at 0.73 / 0.91 / 0.83 noise and
+# the near box at 1.40 / 1.03 / 1.24 (seeds 23, 6, 17); 1.5 lost 6 and 17 (offline 156 -> 158
+# of 176 with 1.1 and the jump hold below, no run worse).
 _REJOIN_MARGIN = 1.1
 # Joint misfit (in noise units) of two track sets of one body: measured 0.5-0.9; two bodies
 # 1.0-1.5 over 6-7 frames (the margin tells those apart), 3.4 over 20.
