@@ -110,3 +110,25 @@ def test_features_redetected_on_a_lost_track_keep_its_object_in_transparent_clou
     assert with_memory['misclassification'] <= 0.02, with_memory['misclassification']
     assert with_memory['misclassification'] < without['misclassification'] - 0.007, (
         with_memory['misclassification'], without['misclassification'])
+
+
+def test_a_far_box_coming_back_from_behind_keeps_its_id(monkeypatch):
+    # Occlusion seed 23: the far box's tracks after it comes back are all new; they form a new
+    # object in the fit, which moves with the far box's last tracks where it was (_rejoin_hidden).
+    scores, _ = replay('occlusion', 23, frames=90, size=(640, 480))
+    assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.02, scores['misclassification']
+    monkeypatch.setattr(OnlineSegmenter, '_shares_motion', lambda self, *a, **k: False)
+    scores, _ = replay('occlusion', 23, frames=90, size=(640, 480))
+    assert scores['id_switches'] >= 1                        # measured: 1, the far box's new id
+
+
+def test_a_far_box_partly_hidden_is_not_merged_with_the_near_one_by_a_short_window(monkeypatch):
+    # Occlusion seed 18, frame 62: over 8 frames of slow motions a cut 43 % wrong fits 2 %
+    # better than the last labelling (silhouette 0.52 against 0.98); the warm start wins
+    # within WARM_DISTANCE_SLACK.
+    from ms_ros.core import sim
+    scores, _ = replay('occlusion', 18, frames=70, size=(640, 480))
+    assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.02, scores['misclassification']
+    monkeypatch.setattr(sim, 'WARM_DISTANCE_SLACK', 1.0)
+    scores, _ = replay('occlusion', 18, frames=70, size=(640, 480))
+    assert scores['id_switches'] >= 2                        # measured: 4

@@ -26,6 +26,9 @@ from ms_ros.core.trajectories import measurement_matrix, observed_mask
 MIN_OBSERVED_FRAMES = 2
 # Largest stack of float32 affinities solved in one batch (spectral.batched_normalized_top_eigenvectors).
 STACK_BYTES = 8 << 20
+# How much worse (K-subspaces objective) a warm start with the better silhouette may fit and
+# still win over the window's own best cut (RobustSIMSegmenter._warm_start_candidate).
+WARM_DISTANCE_SLACK = 1.05
 
 
 class RobustSIMSegmenter:
@@ -298,9 +301,12 @@ class RobustSIMSegmenter:
             return
         # The silhouette alone favours the old labelling when a group has shrunk to a compact
         # patch (after an occlusion): its poor subspace pushes newly seen members of that object
-        # to another one. The old labelling must also fit no worse (K-subspaces objective).
+        # to another one. The old labelling must also fit about as well (K-subspaces
+        # objective, within WARM_DISTANCE_SLACK: over 8 frames of slow motions a cut 43 % wrong
+        # fitted 2 % better than the old labelling at silhouette 0.52 against 0.98, occlusion
+        # seed 18).
         D_best = self._distances(W, best[k][1], k, dim, self._observed)
-        if subspace.total_distance(D, labels) <= subspace.total_distance(D_best, best[k][1]):
+        if subspace.total_distance(D, labels) <= WARM_DISTANCE_SLACK * subspace.total_distance(D_best, best[k][1]):
             best[k] = (score, labels, best[k][2], best[k][3])
 
     def _scan(self, W, Vt, ranks, dim, rng, best, repair):
