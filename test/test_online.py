@@ -252,7 +252,7 @@ def test_chained_poses_meet_the_relative_rotation_error_over_the_window():
     assert rotation_angle(R[-1] @ np.swapaxes(R[0], -1, -2)).min() > 10
     # Each window's own gauge (rotations relative to its start) would fail the same score.
     unchained = OnlineSegmenter(segmenter_factory=oracle_factory(scene), min_frames=10)
-    unchained.pose_chains.update = lambda obj, stamps, R_w, anchor=None, information=None: (
+    unchained.pose_chains.update = lambda obj, stamps, R_w, anchor=None, information=None, extrapolate=False: (
         np.eye(3) if R_w is None else R_w[-1])
     bad = pose_error_summary(pose_frames(run(unchained, scene)[0], scene), lag=30)
     assert bad['median'] > 10, bad['median']

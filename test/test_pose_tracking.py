@@ -307,3 +307,23 @@ def test_a_window_fit_that_would_jump_the_rotation_is_set_aside_for_a_while():
     assert not seg._jumps(8, stamps[window], fast[window])
     # Nor is a fit whose frames do not follow the last published one (nothing to compare).
     assert not seg._jumps(7, stamps[window + 2], off)
+
+
+def test_a_frame_that_fixes_no_rotation_turns_the_object_on_at_its_recent_rate():
+    # Too few tracks, or a fit set aside: the object keeps turning at its rate over the last
+    # EXTRAPOLATION_FRAMES published frames (extrapolate); a window the rank test calls
+    # translational (plain R_w None) holds the last rotation.
+    R = np.stack([Rotation.from_rotvec([0.0, 0.008 * f, 0.004 * f]).as_matrix() for f in range(40)])
+    stamps = np.arange(40) * 33_333_333
+    chains, held = RotationChains(history=30), RotationChains(history=30)
+    for f in range(30):
+        chains.record(3, stamps[f], R[f])
+        held.record(3, stamps[f], R[f])
+    on = np.stack([chains.update(3, stamps[f:f + 1], None, extrapolate=True) for f in range(30, 40)])
+    still = np.stack([held.update(3, stamps[f:f + 1], None) for f in range(30, 40)])
+    assert rotation_angle_deg(np.swapaxes(on, -1, -2) @ R[30:]).max() < 1e-6
+    assert rotation_angle_deg(np.swapaxes(still, -1, -2) @ R[30:]).max() > 4.0
+    # Fewer published frames than EXTRAPOLATION_FRAMES: nothing to take a rate from, it holds.
+    young = RotationChains(history=30)
+    young.record(4, stamps[0], R[0])
+    np.testing.assert_allclose(young.update(4, stamps[1:2], None, extrapolate=True), R[0])

@@ -129,3 +129,17 @@ def test_the_node_parameter_and_the_config_files_reach_the_filter():
         found = [v['ros__parameters']['pose_accel_std'] for v in text.values()
                  if 'pose_accel_std' in v.get('ros__parameters', {})]
         assert found == [0.0], (name, found)
+
+
+def test_a_frame_without_a_measurement_turns_on_at_the_filtered_rate():
+    n = 40
+    R_true = turning(n, seed=5)
+    info = np.eye(3) / np.deg2rad(0.1) ** 2
+    filt = RotationFilter(accel_std=0.1)
+    assert filt.predict(2, FRAME_NS) is None                 # nothing known of object 2 yet
+    for f in range(30):
+        filt.step(2, (f + 1) * FRAME_NS, R_true[f], info)
+    predicted = np.stack([filt.predict(2, (f + 1) * FRAME_NS) for f in range(30, 36)])
+    held = np.repeat(R_true[29][None], 6, axis=0)
+    assert errors_deg(predicted, R_true[30:36]).max() < 0.3 * errors_deg(held, R_true[30:36]).max()
+    assert filt.predict(2, 36 * FRAME_NS) is None            # not before the state's own stamp

@@ -1573,6 +1573,9 @@ class OnlineSegmenter:
                     translations[k] = [check.u[in_obj].mean(), check.v[in_obj].mean(), 1.0]
             else:
                 win_stamps = stamps[-1:]
+            # No frame fixes the rotation (too few tracks, or the fit was set aside below):
+            # the object turns on at its recent rate rather than stopping.
+            unknown = R_w is None and (motion is None or member_ids is None)
             general = R_w is not None and motion is not None and motion.degenerate == 'general'
             depth = self._depth_info(member_ids, win_stamps, sigma) if general else None
             if model is not None and self._weaker_than(int(obj), model, R_w, motion, win_stamps, member_ids, depth):
@@ -1595,13 +1598,13 @@ class OnlineSegmenter:
             anchor = 'oldest' if win_stamps.size > self.pose_chains.history else None
             if (R_w is not None and motion is not None and motion.degenerate == 'planar'
                     and self._holds_plane_branch(int(obj), win_stamps, R_w, anchor)):
-                R_w = None                    # the last rotation holds (update's undetermined case)
+                R_w, unknown = None, True
             if (R_w is not None and win_stamps.size <= _JUMP_SPAN and self._hiding(int(obj))
                     and self._jumps(int(obj), win_stamps, R_w, anchor)):
-                R_w = None
+                R_w, unknown = None, True
             info = (window_information(motion, self._pose_camera, sigma)
                     if R_w is not None and self.pose_chains.smoother is not None else None)
-            rotations[k] = self.pose_chains.update(int(obj), win_stamps, R_w, anchor, info)
+            rotations[k] = self.pose_chains.update(int(obj), win_stamps, R_w, anchor, info, extrapolate=unknown)
             if R_w is not None:
                 model = shape_model(member_ids, motion, rotations[k],
                                     self.pose_chains.last_window, sigma)

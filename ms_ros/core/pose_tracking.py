@@ -42,6 +42,9 @@ SCALE_STEP_STD = 0.01
 # a plane, posed without them (_plane_without_foreign_tracks).
 PLANE_OUTLIER_RATIO = 3.0
 PLANE_OUTLIERS = 2
+# Published frames whose mean turn a frame an object keeps while no frame fixes its rotation
+# (RotationChains.update with extrapolate).
+EXTRAPOLATION_FRAMES = 10
 
 
 def window_sigma(sigma, floor=SIGMA_FLOOR):
@@ -228,11 +231,13 @@ class RotationChains:
                                   np.asarray(R_w, float), anchor)
         return None if aligned is None else aligned[0] / aligned[3]
 
-    def update(self, obj, stamps, R_w, anchor=None, information=None):
+    def update(self, obj, stamps, R_w, anchor=None, information=None, extrapolate=False):
         """Rotation of obj at stamps[-1] in the object's chained gauge; R_w None = undetermined.
 
         An undetermined window (a translating object, a line) holds the last published rotation:
-        over a window the rank test calls translational, the object did not turn.
+        over a window the rank test calls translational, the object did not turn. With
+        extrapolate (a frame that says nothing of the rotation: too few tracks, a fit set
+        aside) it turns on at its recent rate instead (_extrapolated).
         information: of the newest frame's rotation R_w[-1] in camera axes, for the smoother
         (rotation_information; under the depth mirror it reads D I D).
         """
@@ -242,6 +247,9 @@ class RotationChains:
         newest = int(stamps[-1])
         self.last_window = None
         if R_w is None:
+            predicted = self._extrapolated(obj, chain, newest) if extrapolate else None
+            if predicted is not None:
+                return self._store(chain, newest, predicted)
             R = next(reversed(chain.values())) if chain else np.eye(3)
         else:
             R, newest_R, mirror = self._chained(chain, stamps, np.asarray(R_w, float), anchor)
@@ -249,6 +257,17 @@ class RotationChains:
             if mirror and information is not None:
                 information = _MIRROR @ information @ _MIRROR
         return self.record(obj, newest, R, information if R_w is not None else None)
+
+    def _extrapolated(self, obj, chain, stamp):
+        """obj's rotation at stamp turned on at its rate: the smoother's, or the mean turn a
+        frame over the last EXTRAPOLATION_FRAMES published; None without enough of them."""
+        if self.smoother is not None:
+            return self.smoother.predict(obj, stamp)
+        if len(chain) <= EXTRAPOLATION_FRAMES:
+            return None
+        Rs = list(chain.values())
+        step = Rotation.from_matrix(Rs[-1] @ Rs[-1 - EXTRAPOLATION_FRAMES].T).as_rotvec() / EXTRAPOLATION_FRAMES
+        return Rotation.from_rotvec(step).as_matrix() @ Rs[-1]
 
     def _chained(self, chain, stamps, R_w, anchor):
         """(rotation at stamps[-1] in the chain's gauge, the window's newest rotation under the
@@ -275,7 +294,9 @@ class RotationChains:
         published."""
         if self.smoother is not None:
             R = self.smoother.step(obj, stamp, R, information)
-        chain = self._chains.setdefault(int(obj), {})
+        return self._store(self._chains.setdefault(int(obj), {}), stamp, R)
+
+    def _store(self, chain, stamp, R):
         chain[int(stamp)] = R
         while len(chain) > self.history:
             del chain[next(iter(chain))]

@@ -99,6 +99,28 @@ class RotationFilter:
         cov = np.linalg.inv(info + np.eye(3) * 1e-6)
         return cov + np.eye(3) * self.floor ** 2
 
+    def predict(self, obj, stamp):
+        """The rotation of obj at stamp (ns) at its filtered angular velocity, without a
+        measurement (a frame that does not fix it); None for an object without a state yet."""
+        obj, stamp = int(obj), int(stamp)
+        state = self._states.get(obj)
+        if state is None or stamp <= state[0]:
+            return None
+        t0, R, omega, P = state
+        dt = (stamp - t0) * 1e-9
+        R_pred, P = _exp(omega * dt) @ R, self._predicted_cov(P, dt)
+        self._states[obj] = (stamp, R_pred, omega, P)
+        return R_pred
+
+    def _predicted_cov(self, P, dt):
+        """Covariance after dt seconds of the white-acceleration model."""
+        F = np.eye(6)
+        F[:3, 3:] = np.eye(3) * dt
+        q = self.accel_std ** 2
+        Q = np.block([[np.eye(3) * q * dt ** 3 / 3, np.eye(3) * q * dt ** 2 / 2],
+                      [np.eye(3) * q * dt ** 2 / 2, np.eye(3) * q * dt]])
+        return F @ P @ F.T + Q
+
     def step(self, obj, stamp, R_meas, information=None):
         """Filtered rotation of obj at stamp (ns) given this frame's measured rotation."""
         obj, stamp = int(obj), int(stamp)
@@ -115,12 +137,7 @@ class RotationFilter:
         dt = (stamp - t0) * 1e-9
         # Predict: R <- Exp(omega dt) R, omega unchanged; covariance by the white-acceleration model.
         R_pred = _exp(omega * dt) @ R
-        F = np.eye(6)
-        F[:3, 3:] = np.eye(3) * dt
-        q = self.accel_std ** 2
-        Q = np.block([[np.eye(3) * q * dt ** 3 / 3, np.eye(3) * q * dt ** 2 / 2],
-                      [np.eye(3) * q * dt ** 2 / 2, np.eye(3) * q * dt]])
-        P = F @ P @ F.T + Q
+        P = self._predicted_cov(P, dt)
         # Update with the innovation log(R_meas R_pred^T). An outlier (Mahalanobis distance d^2
         # beyond the gate) has its covariance scaled by d^2 / gate, so that it moves the estimate
         # a little (refusing it outright held wrong predictions too long); reset_after outliers
