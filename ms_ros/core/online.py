@@ -1365,10 +1365,11 @@ class OnlineSegmenter:
         return depth_information(X[np.isfinite(X).all(axis=(1, 2))], sigma)
 
     def _holds_plane_branch(self, obj, stamps, R_w, anchor=None):
-        """Whether a plane's window rotations R_w (at stamps) are set aside for the rotation
-        published last: they misfit the published ones over their common frames by more than
-        _PLANE_BRANCH_COST (at the gauge and mirror the chain's update would choose), and fewer
-        than _PLANE_HOLD_FRAMES frames in a row were set aside.
+        """Whether a plane's window rotations R_w (at stamps) are set aside (the plane turns on
+        at its recent rate, update with extrapolate): they misfit the published ones over
+        their common frames by more than _PLANE_BRANCH_COST (at the gauge and mirror the
+        chain's update would choose), and fewer than _PLANE_HOLD_FRAMES frames in a row were
+        set aside.
 
         Under an affine camera each frame of a plane has two tilt branches (section 8); within
         a window the fit follows one smoothly (shape_motion._continuous_mirrors), but the next
@@ -1391,11 +1392,12 @@ class OnlineSegmenter:
     def _jumps(self, obj, stamps, R_w, anchor=None):
         """Whether a window fit would turn obj's published rotation in one frame by more than
         _POSE_JUMP_DEG beyond its mean turn a frame over the last _JUMP_RATE_FRAMES published;
-        then the last rotation holds, for at most _PLANE_HOLD_FRAMES frames in a row. (Asked
-        only of short fits, at most _JUMP_SPAN frames, of hiding objects: a long fit's or one
-        in full view's large step is mostly the chain mended. Asked of every fit, transparent
-        seed 19's plane went 0.9 -> 3.7 deg, three-bodies 6 1.1 -> 3.0; of hiding objects'
-        fits of any span, the leaving box of enter-leave 26 1.4 -> 13.6.)
+        then the object turns on at its recent rate (update with extrapolate), for at most
+        _PLANE_HOLD_FRAMES frames in a row. (Asked only of short fits, at most _JUMP_SPAN
+        frames, of hiding objects: a long fit's or one in full view's large step is mostly the
+        chain mended. Asked of every fit, transparent seed 19's plane went 0.9 -> 3.7 deg,
+        three-bodies 6 1.1 -> 3.0; of hiding objects' fits of any span, the leaving box of
+        enter-leave 26 1.4 -> 13.6.)
 
         A fit of the few tracks left of a hiding object, or of the first frames of one coming
         back, can be far off and be chained onto published frames that were held: occlusion
