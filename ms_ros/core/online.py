@@ -20,7 +20,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
 from ms_ros.core import epipolar, ksubspaces, subspace
 from ms_ros.core.anchored_adjustment import adjust_kept_frames
@@ -35,7 +34,7 @@ from ms_ros.core.pose_tracking import (CAMERA_MODELS, SIGMA_FLOOR, RotationChain
 from ms_ros.core.registry import make_segmenter
 from ms_ros.core.shape_motion import svd_by_gram
 from ms_ros.core.rotation_filter import RotationFilter
-from ms_ros.core.replay_scoring import relative_rotation_error_deg
+from ms_ros.core.replay_scoring import relative_rotation_error_deg, rotation_angle_deg
 from ms_ros.core.window import SlidingWindow, run_lengths
 
 # A plane's window fit whose rotations misfit the published ones by more than this (mean squared
@@ -716,15 +715,14 @@ class OnlineSegmenter:
         if self._last_ids.size:
             # Nor most of one object's features (_OBJECT_COVERAGE), by the last frame's labels.
             last = np.where(run > 0, _labels_of(self._last_ids, self._last_labels, win_ids), -1)
-            for obj in np.unique(last[last >= 0]):
-                r = np.sort(run[last == obj])
-                if r.size >= 2 * _MIN_MEMBERS:
-                    ok &= r.size - np.searchsorted(r, spans, side='left') >= _OBJECT_COVERAGE * r.size
+            groups = [run[last == obj] for obj in np.unique(last[last >= 0])]
             # Nor most of the tracks no object explains (old enough to have been tested, and
             # failed): an object coming out from behind another, or entering, is made of them.
-            r = np.sort(run[(last < 0) & (run >= self.min_track_frames)])
-            if r.size >= 2 * _MIN_MEMBERS:
-                ok &= r.size - np.searchsorted(r, spans, side='left') >= _OBJECT_COVERAGE * r.size
+            groups.append(run[(last < 0) & (run >= self.min_track_frames)])
+            for r in groups:
+                if r.size >= 2 * _MIN_MEMBERS:
+                    r = np.sort(r)
+                    ok &= r.size - np.searchsorted(r, spans, side='left') >= _OBJECT_COVERAGE * r.size
         good = np.flatnonzero(ok)
         T = int(spans[good[0]]) if good.size else self.min_track_frames
         held = self._held(win_ids, run)
@@ -892,14 +890,13 @@ class OnlineSegmenter:
         for obj, n in enumerate(sizes):
             if n < max(_MIN_MEMBERS, _FOOTPRINT_SHARE * self._object_peak.get(obj, 0)):
                 continue
-            now = X[-1, fitted_obj == obj]
-            now = now[np.isfinite(now[:, 0])]
-            if now.shape[0] < _MIN_MEMBERS:
+            prev, now = X[:, fitted_obj == obj]
+            seen = np.isfinite(now[:, 0])
+            if np.count_nonzero(seen) < _MIN_MEMBERS:
                 continue
-            step = X[-1, fitted_obj == obj] - X[0, fitted_obj == obj]
-            step = step[np.isfinite(step[:, 0])]
+            step = (now - prev)[seen & np.isfinite(prev[:, 0])]
             velocity = np.median(step, axis=0) if step.shape[0] else np.zeros(2)
-            self._footprint[obj] = (now.min(axis=0), now.max(axis=0), velocity, self._frames)
+            self._footprint[obj] = (now[seen].min(axis=0), now[seen].max(axis=0), velocity, self._frames)
 
     def _near_footprint(self, a_ids, obj):
         """Whether the tracks a_ids are now where object obj was last seen whole: within the box
@@ -966,19 +963,24 @@ class OnlineSegmenter:
         Wa, Wb = W[:, :na][:, full[:na]], W[:, na:][:, full[na:]]
         # Jointly: each set alone may show one face of the body (a plane, 2-D).
         noise = max(_affine_basis(Wa, 3, self.noise_floor)[2], _affine_basis(Wb, 3, self.noise_floor)[2])
-        joint = np.concatenate([Wa, Wb], axis=1)
-        return max(self._subspace_misfit(joint, Wa), self._subspace_misfit(joint, Wb)) / noise
+        misfits, _ = self._subspace_misfits(np.concatenate([Wa, Wb], axis=1), Wa, Wb)
+        return max(misfits) / noise
 
-    def _subspace_misfit(self, Wg, Wo):
-        """Median rms distance (px) of the trajectories Wo from the 3-D affine subspace of Wg (2L x n)."""
-        mean, U, _ = _affine_basis(Wg, 3, self.noise_floor)
-        r = (Wo - mean[:, None]) - U @ (U.T @ (Wo - mean[:, None]))
-        return float(np.median(np.sqrt(np.sum(r ** 2, axis=0) / Wg.shape[0])))
+    def _subspace_misfits(self, Wg, *Wos):
+        """([median rms distance (px) of the trajectories of each Wo from the 3-D affine subspace
+        of Wg], the noise Wg's own tracks leave); all 2L x n."""
+        mean, U, noise = _affine_basis(Wg, 3, self.noise_floor)
+        out = []
+        for Wo in Wos:
+            r = (Wo - mean[:, None]) - U @ (U.T @ (Wo - mean[:, None]))
+            out.append(float(np.median(np.sqrt(np.sum(r ** 2, axis=0) / Wg.shape[0]))))
+        return out, noise
 
     def _in_subspace(self, Wg, Wo):
         """Whether the median trajectory of Wo lies in the 3-D affine subspace of Wg (both 2L x n)
         within assign_threshold times the noise Wg's own tracks leave."""
-        return self._subspace_misfit(Wg, Wo) <= self.assign_threshold * _affine_basis(Wg, 3, self.noise_floor)[2]
+        (misfit,), noise = self._subspace_misfits(Wg, Wo)
+        return misfit <= self.assign_threshold * noise
 
     def _fits_subspace(self, group_ids, other_ids, T):
         """Whether the tracks other_ids lie in the affine subspace of group_ids over the last T frames."""
@@ -1412,8 +1414,7 @@ class OnlineSegmenter:
             return False
         step = self.pose_chains.step_deg(obj, stamps, R_w, anchor)
         # (The chain's recent turn, not the fit's own: a fit that far off jumps within itself.)
-        rate = np.degrees(Rotation.from_matrix(
-            published[-1] @ published[-1 - _JUMP_RATE_FRAMES].T).magnitude()) / _JUMP_RATE_FRAMES
+        rate = rotation_angle_deg(published[-1] @ published[-1 - _JUMP_RATE_FRAMES].T) / _JUMP_RATE_FRAMES
         jumps = step is not None and step > rate + _POSE_JUMP_DEG
         self._jump_held[obj] = held + 1 if jumps else 0
         return jumps
