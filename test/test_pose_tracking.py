@@ -327,3 +327,27 @@ def test_a_frame_that_fixes_no_rotation_turns_the_object_on_at_its_recent_rate()
     young = RotationChains(history=30)
     young.record(4, stamps[0], R[0])
     np.testing.assert_allclose(young.update(4, stamps[1:2], None, extrapolate=True), R[0])
+
+
+def test_the_acceleration_level_of_a_rotation_history():
+    from ms_ros.core.pose_tracking import acceleration_level
+    period = 33_333_333
+    stamps = np.arange(40) * period
+    axis = np.array([0.6, 0.0, 0.8])
+    # A steady turn accelerates not at all, whatever its rate.
+    steady = Rotation.from_rotvec(np.outer(0.01 * np.arange(40), axis)).as_matrix()
+    assert acceleration_level(stamps, steady, period) < 1e-9
+    # A wobble A sin(2 pi f / P): rates over L frames differenced L apart give its second
+    # difference, of RMS A 4 sin^2(pi L / P) / L^2 / sqrt(2) (here 5.0e-3 rad/frame^2).
+    A, P, L = 0.3, 36.0, 10
+    wobble = Rotation.from_rotvec(np.outer(A * np.sin(2 * np.pi * np.arange(40) / P), axis)).as_matrix()
+    expected = A * 4 * np.sin(np.pi * L / P) ** 2 / L ** 2 / np.sqrt(2)
+    assert acceleration_level(stamps, wobble, period) == pytest.approx(expected, rel=0.25)
+    # A dropped frame changes little; a history shorter than 2 x 3 frames tells nothing.
+    keep = np.arange(40) != 17
+    assert acceleration_level(stamps[keep], steady[keep], period) < 1e-9
+    assert acceleration_level(stamps[:6], steady[:6], period) is None
+    # Chain noise of 0.3 deg a frame stays well below a wobble's level.
+    rng = np.random.default_rng(0)
+    noisy = Rotation.from_rotvec(rng.normal(scale=np.radians(0.3), size=(40, 3))).as_matrix() @ steady
+    assert acceleration_level(stamps, noisy, period) < 5e-4

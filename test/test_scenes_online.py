@@ -14,21 +14,27 @@ threadpoolctl.threadpool_limits(1)
 FRAMES = 60
 
 
-def replay(name, seed, frames=FRAMES, size=(320, 240), **params):
+def replay(name, seed, frames=FRAMES, size=(320, 240), poses=False, **params):
     """Scores (score_replay) of the ideal tracker's features of a scene fed through OnlineSegmenter.
 
-    The features are those of `ms-synth NAME --features --width W --height H` (same rng).
+    The features are those of `ms-synth NAME --features --width W --height H` (same rng);
+    poses: the segmenter computes them, at the scene's camera model, and they are scored.
     """
     scene = build_scene(name, seed=seed, width=size[0], height=size[1])
     tracks = FeatureTracks(scene, np.random.default_rng([scene.seed, 0xFEA7]))
-    seg = OnlineSegmenter(background='off', compute_poses=False, **params)
+    if poses:
+        params.setdefault('camera_model', scene.camera.model)
+    seg = OnlineSegmenter(background='off', compute_poses=poses, **params)
     out = []
     for k in range(frames):
         ids, uv, sigma, labels = tracks.step(k)
-        res = seg.process(np.asarray(ids, np.int64), uv[:, 0], uv[:, 1], sigma, stamp=k + 1)
+        stamp = (k + 1) * 33_333_333
+        res = seg.process(np.asarray(ids, np.int64), uv[:, 0], uv[:, 1], sigma, stamp=stamp)
         if res is not None:
             truth = dict(zip(np.asarray(ids).tolist(), np.asarray(labels).tolist()))
-            out.append(ReplayFrame(k + 1, res.labels, np.array([truth[i] for i in res.ids.tolist()])))
+            est = dict(zip(res.object_ids.tolist(), res.rotations)) if poses else {}
+            out.append(ReplayFrame(stamp, res.labels, np.array([truth[i] for i in res.ids.tolist()]),
+                                   est, scene.poses(k)[0] if poses else None))
     return score_replay(out), seg
 
 
@@ -132,3 +138,19 @@ def test_a_far_box_partly_hidden_is_not_merged_with_the_near_one_by_a_short_wind
     monkeypatch.setattr(sim, 'WARM_DISTANCE_SLACK', 1.0)
     scores, _ = replay('occlusion', 18, frames=70, size=(640, 480))
     assert scores['id_switches'] >= 2                        # measured: 4
+
+
+def test_a_leaving_box_posed_from_its_shape_turns_as_smoothly_as_it_did_in_view(monkeypatch):
+    # Enter-leave seed 17: the leaving box's last 20 frames are posed from its kept shape by
+    # 23 -> 7 points of one face, which jump 1-3 deg a frame on their own. The smoothness
+    # prior of the adjustment takes its std from how the box turned while in view
+    # (acceleration level 3e-4 rad/frame^2): measured median 2.4 deg, 5.8 with the fixed
+    # 0.01 it had before.
+    from ms_ros.core import online
+    def leaving_median():
+        scores, _ = replay('enter-leave', 17, frames=90, size=(640, 480), poses=True)
+        per_object = {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}
+        return per_object[2]
+    assert leaving_median() <= 3.0
+    monkeypatch.setattr(online, '_KEPT_ACCEL_MIN', online._KEPT_ACCEL_MAX)
+    assert leaving_median() > 4.0

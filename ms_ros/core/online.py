@@ -27,10 +27,10 @@ from ms_ros.core.association import ObjectAssociator
 from ms_ros.core.fit_process import FitProcess
 from ms_ros.core.history_fit import affine_shape, history_motion
 from ms_ros.core.reacquisition import LostTrackMemory
-from ms_ros.core.pose_tracking import (CAMERA_MODELS, SIGMA_FLOOR, RotationChains, depth_information,
-                                      frame_projection, model_information, window_information,
-                                      newest_pose, published_translations, shape_model, window_motion,
-                                      window_sigma)
+from ms_ros.core.pose_tracking import (CAMERA_MODELS, SIGMA_FLOOR, RotationChains, acceleration_level,
+                                      depth_information, frame_projection, model_information,
+                                      window_information, newest_pose, published_translations,
+                                      shape_model, window_motion, window_sigma)
 from ms_ros.core.registry import make_segmenter
 from ms_ros.core.shape_motion import svd_by_gram
 from ms_ros.core.rotation_filter import RotationFilter
@@ -393,11 +393,15 @@ _WEAKER_DEPTH = 0.8
 _EXTEND_FRAMES = 8
 # Std of a hiding object's angular acceleration, rad/frame^2, in the adjustment of its frames
 # (adjust_kept_frames): the prior that carries its pose while few of its points are in view.
-# The scenes' bodies accelerate by up to 4e-4, test_online's swept bodies by up to 6e-3.
-# Offline check (occlusion, enter-leave, 20 seeds), passes: none 12, 0.001 12, 0.002 13,
-# 0.005 12, 0.01 12 (occlusion seed 1: 4.6, 5.0, 3.0, 3.01, 3.02 deg); test_online's hidden
-# body (seeds 4, 5, 7, 8): none 0.4-0.6, 0.002 2.1-3.2, 0.01 0.5-0.8 deg. 0.01 holds for both.
-_KEPT_ACCEL_STD = 0.01
+# It is _KEPT_ACCEL_FACTOR times the acceleration the object showed in its published rotations
+# before it hid (acceleration_level), within [_KEPT_ACCEL_MIN, _KEPT_ACCEL_MAX]; _KEPT_ACCEL_MAX
+# when that history is too short. Measured levels: the scenes' boxes 3-6e-4 (1.6-3.5e-3 where
+# their window fits were poor), test_online's wobbling bodies 7-9e-3. A fixed std had to serve
+# both: offline (enter-leave, occlusion, 22 seeds), passes 34 at 0.01, 35 at 0.002, 37 at 0.001
+# and 0.0005, while the wobbling bodies went 0.5-0.8 -> 2.1-3.2 deg at 0.002.
+_KEPT_ACCEL_FACTOR = 2.0
+_KEPT_ACCEL_MIN = 5e-4
+_KEPT_ACCEL_MAX = 0.01
 # A fit over the pose history (_over_history) replaces the window's unless it reprojects worse
 # than this many times the window fit's rms error (plus SIGMA_FLOOR).
 _HISTORY_RESIDUAL = 1.5
@@ -1301,7 +1305,7 @@ class OnlineSegmenter:
         if kept:
             # Adjusted with the object's newer tracks, the frame is judged by how they all fit:
             # the few points of the shape left in view may fit a drifting pose well enough.
-            inc = self._extend_model(model, check, in_obj, inc)
+            inc = self._extend_model(obj, model, check, in_obj, inc)
         return inc if inc[2] <= self.pose_residual_factor * model.residual + model.sigma else None
 
     def _record_pose(self, obj, stamp, inc, model, check, in_obj):
@@ -1310,7 +1314,7 @@ class OnlineSegmenter:
                 if self.pose_chains.smoother is not None else None)
         return self.pose_chains.record(obj, stamp, inc[0], info)
 
-    def _extend_model(self, model, check, in_obj, inc):
+    def _extend_model(self, obj, model, check, in_obj, inc):
         """Record this frame's pose (inc, newest_pose's) in a kept model, adjust the frames it
         recorded together with the object's newer tracks (adjust_kept_frames), and return inc
         with the adjusted rotation and the rms error of all those tracks in this frame; inc as
@@ -1331,11 +1335,22 @@ class OnlineSegmenter:
         out = adjust_kept_frames(model, use, self.window.trajectories(use)[rows[ok]],
                                  fixed_scale=self._pose_camera == 'orthographic', min_frames=_EXTEND_FRAMES,
                                  max_rms=self.pose_residual_factor * model.residual + model.sigma,
-                                 accel_std=_KEPT_ACCEL_STD, frame_period=self._frame_period())
+                                 accel_std=self._kept_accel_std(obj, model), frame_period=self._frame_period())
         if out is None:
             return inc
         model.scale = out[1]
         return out[0], inc[1], out[3], inc[3]
+
+    def _kept_accel_std(self, obj, model):
+        """The acceleration std of obj's kept model (ShapeModel.accel_std), set on its first
+        kept frame from the rotations published for obj so far (see _KEPT_ACCEL_FACTOR)."""
+        if model.accel_std is None:
+            stamps, published = self.pose_chains.published(obj)
+            period = self._frame_period()
+            level = acceleration_level(stamps, published, period) if period and stamps.size else None
+            model.accel_std = (_KEPT_ACCEL_MAX if level is None else
+                               float(np.clip(_KEPT_ACCEL_FACTOR * level, _KEPT_ACCEL_MIN, _KEPT_ACCEL_MAX)))
+        return model.accel_std
 
     def _frame_period(self):
         """The stream's frame period in stamp units (median over the window), None before two frames."""

@@ -310,6 +310,38 @@ class RotationChains:
                 self.smoother.forget(obj)
 
 
+def acceleration_level(stamps, rotations, period, lag=10, min_lag=3):
+    """RMS angular acceleration (rad/frame^2) of a published rotation history (stamps (n,),
+    rotations (n, 3, 3), oldest first; period: of a frame in stamp units), None when it spans
+    fewer than 2 min_lag frames.
+
+    Turn rates over `lag` frames (fewer on a short history), differenced as many frames apart:
+    over 10 frames the chain's frame-to-frame errors (a few tenths of a degree) add about 1e-4,
+    while a body that wobbles (its rate changing sign within a second) shows several 1e-3.
+    """
+    t = (np.asarray(stamps, float) - float(stamps[0])) / float(period)
+    R = np.asarray(rotations, float)
+    if t.size < 2:
+        return None
+    lag = min(int(lag), int(round(t[-1])) // 2)
+    if lag < min_lag:
+        return None
+
+    def over_lag(times, values, diff):
+        j = np.searchsorted(times, times + lag - 0.5)
+        i = np.flatnonzero(j < times.size)
+        j = j[i]
+        return 0.5 * (times[i] + times[j]), diff(i, j) / (times[j] - times[i])[:, None]
+
+    mid, rates = over_lag(t, None, lambda i, j: Rotation.from_matrix(R[j] @ np.swapaxes(R[i], 1, 2)).as_rotvec())
+    if mid.size < 2:
+        return None
+    _, acc = over_lag(mid, rates, lambda i, j: rates[j] - rates[i])
+    if acc.size == 0:
+        return None
+    return float(np.sqrt(np.mean(np.sum(acc ** 2, axis=1))))
+
+
 @dataclass
 class ShapeModel:
     """An object's 3-D points in its chained gauge, for per-frame poses between window fits."""
@@ -328,6 +360,9 @@ class ShapeModel:
     frames: list = field(default_factory=list)
     # The ids of the window fit's own points (the others were added while kept).
     fit_ids: np.ndarray = None
+    # While kept: the std of the angular acceleration (rad/frame^2) of the prior that carries
+    # its poses (anchored_adjustment), set from the object's published motion when it is kept.
+    accel_std: float = None
 
     def __post_init__(self):
         if self.fit_ids is None:
