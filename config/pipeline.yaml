@@ -42,7 +42,7 @@ segmentation_node:
     order_split_ratio: 3.0                # model order: perspective guard on new objects, 0 = off
     order_split_gate: 3.0                 # model order: split gain a group needs to be compared
     compute_poses: true
-    pose_history: 60                     # frames of tracks the poses may be fitted over
+    pose_history: 90                     # frames of tracks the poses may be fitted over
     pose_accel_std: 0.0                  # rad/s^2 the pose filter allows (try 0.5 for slow bodies that hide), 0 = off
     camera_model: weak-perspective   # or orthographic (affine), or perspective for close-ups (labels checked on epipolar geometry)
     epipolar_check: auto                 # auto (with perspective only) | on | off

@@ -250,8 +250,9 @@ def test_chained_poses_meet_the_relative_rotation_error_over_the_window():
     # Not the identity: the objects turn by tens of degrees over a window.
     R = np.stack([out.rotations for out, _ in results])
     assert rotation_angle(R[-1] @ np.swapaxes(R[0], -1, -2)).min() > 10
-    # Each window's own gauge (rotations relative to its start) would fail the same score.
-    unchained = OnlineSegmenter(segmenter_factory=oracle_factory(scene), min_frames=10)
+    # Each sliding window's own gauge (rotations relative to its start) would fail the same
+    # score. (Over the whole pose history, 90 frames of this 100, most fits start at frame 0.)
+    unchained = OnlineSegmenter(segmenter_factory=oracle_factory(scene), min_frames=10, pose_history=0)
     unchained.pose_chains.update = lambda obj, stamps, R_w, anchor=None, information=None, extrapolate=False: (
         np.eye(3) if R_w is None else R_w[-1])
     bad = pose_error_summary(pose_frames(run(unchained, scene)[0], scene), lag=30)

@@ -472,7 +472,7 @@ class OnlineSegmenter:
                  camera_model='weak-perspective', warm_start=True, order_gain=3.0,
                  order_persistence=5, order_min_fraction=0.03, order_silhouette_drop=0.25,
                  order_coherence=2.0, order_noise_floor=0.3, order_split_ratio=3.0, order_split_gate=3.0,
-                 pose_history=60, pose_accel_std=0.0, epipolar_check=None, first_model_fits=2):
+                 pose_history=90, pose_accel_std=0.0, epipolar_check=None, first_model_fits=2):
         if int(min_frames) < 2 or int(min_frames) > int(F):
             raise ValueError(f'min_frames must lie in [2, F={F}], got {min_frames}')
         if int(min_track_frames) < 2 or int(min_track_frames) > int(F):

@@ -98,7 +98,7 @@ PARAMS = (
     Param('order_split_gate', 3.0, 'model order: split gain a group needs to count in that comparison',
           range=(0.0, 1000.0)),
     Param('compute_poses', True, 'estimate per-object rotation and translation'),
-    Param('pose_history', 60, 'frames of tracks kept for the poses: objects are fitted over the longest span '
+    Param('pose_history', 90, 'frames of tracks kept for the poses: objects are fitted over the longest span '
           'half their tracks cover (at most this), <= window_frames = the window only', range=(0, 10000)),
     Param('pose_accel_std', 0.0, 'rad/s^2: angular acceleration the pose filter allows (each rotation is '
           'weighed by what its frame tells about each axis against the motion so far), 0 = off',
