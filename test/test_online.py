@@ -496,6 +496,33 @@ def test_a_slow_body_whose_tracks_come_and_go_is_posed_over_the_whole_pose_histo
             < 0.5 * np.mean([errors[s, False] for s in (1, 2, 3)])), errors
 
 
+def test_a_flat_window_fit_is_carried_over_the_longest_span_that_stays_flat(monkeypatch):
+    # A rod's tracks (one face of a thin box, in images) are rank 2 over 30-60 frames and show
+    # the box's thickness over 90, where a general fit of them is off by 15-25 deg (planar-linear
+    # images, seed 11: 4.3 deg median with the 90-frame span refused, 1.5 with this). The
+    # longer span is cut by a third until its fit is of the window's kind.
+    from ms_ros.core import online
+    scene = make_scene(n_frames=100, seed=3, points=(120, 100), enter=(0, 0), leave=(None, None),
+                       noise=0.3, churn=0.0)
+    seg = OnlineSegmenter(segmenter_factory=oracle_factory(scene), min_frames=10, pose_history=90)
+    run(seg, scene)
+    ids = scene.ids[-1][scene.truth[-1] == 1]
+    spans = []
+    real = online.window_motion
+
+    def flat_up_to_60(X, camera, sigma, return_motion=False):
+        R, t, motion = real(X, camera, sigma, return_motion=True)
+        spans.append(X.shape[0])
+        motion.degenerate = 'planar' if X.shape[0] <= 60 else 'general'
+        return R, t, motion
+    monkeypatch.setattr(online, 'window_motion', flat_up_to_60)
+    out = seg._long_window(ids, ids.size, 30, 'planar', None)
+    assert spans == [90, 60] and out is not None and out[3].size == 60, spans
+    # A fit that stays of another kind down to the window's span gives none.
+    spans.clear()
+    assert seg._long_window(ids, ids.size, 30, 'linear', None) is None
+    assert spans == [90, 60, 40], spans
+
 def _shrinking(scene, obj, start, frames, last):
     """The scene with object `obj` losing its features one by one from frame `start` over
     `frames` frames down to `last` of them (an object leaving the image), which stay to the end."""

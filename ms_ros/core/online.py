@@ -1441,9 +1441,10 @@ class OnlineSegmenter:
 
     def _long_window(self, obj_ids, need, span, degenerate, R_short, obj=None):
         """window_motion of an object over the longest span of the pose history that `need` of its
-        features cover, if longer than `span`, of the same degeneracy as the window's fit and
-        agreeing with its rotation R_short over the window: (R_w, t, motion, stamps, ids, sigma)
-        or None.
+        features cover (or, when its fit is of another degeneracy than the window's, the
+        longest of that span cut by thirds whose fit is of the window's), if longer than `span`, agreeing
+        with the window fit's rotation R_short over the window: (R_w, t, motion, stamps, ids,
+        sigma) or None.
 
         One window sees an object turn little, which fixes its depths (and a plane's tilt,
         section 8) poorly; a longer span fixes them better, unless the tracks that cover it are
@@ -1458,17 +1459,24 @@ class OnlineSegmenter:
         X = hist.trajectories(obj_ids)
         run = run_lengths(X)
         long_span = int(np.sort(run)[::-1][need - 1])
-        if long_span <= span:
-            return None
-        keep = run >= long_span
-        sigma = window_sigma(hist.sigma[np.searchsorted(hist.ids, obj_ids[keep])])
-        try:
-            R_w, t, motion = window_motion(X[-long_span:, keep], self._pose_camera, sigma,
-                                           return_motion=True)
-        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
-            return None
-        if R_w is None or motion.degenerate != degenerate or not np.all(np.isfinite(t)):
-            return None
+        while True:
+            if long_span <= span:
+                return None
+            keep = run >= long_span
+            sigma = window_sigma(hist.sigma[np.searchsorted(hist.ids, obj_ids[keep])])
+            try:
+                R_w, t, motion = window_motion(X[-long_span:, keep], self._pose_camera, sigma,
+                                               return_motion=True)
+            except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+                return None
+            if R_w is None or not np.all(np.isfinite(t)):
+                return None
+            if motion.degenerate == degenerate:
+                break
+            # A thin body (a rod) the window calls flat shows its thickness over a long span,
+            # where a general fit of it is off by tens of degrees: the longest span over which
+            # it stays as the window saw it (shorter by a third each time).
+            long_span = (2 * long_span) // 3
         if R_short is not None and relative_rotation_error_deg(
                 R_w[-span], R_w[-1], R_short[0], R_short[-1]) > _LONG_AGREEMENT_DEG:
             # The two fits took different tilt branches of a plane: the longer span stands only
