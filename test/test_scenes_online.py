@@ -154,3 +154,36 @@ def test_a_leaving_box_posed_from_its_shape_turns_as_smoothly_as_it_did_in_view(
     assert leaving_median() <= 3.0
     monkeypatch.setattr(online, '_KEPT_ACCEL_MIN', online._KEPT_ACCEL_MAX)
     assert leaving_median() > 4.0
+
+
+def replay_images(name, seed, frames=90, **params):
+    """score_replay of a scene's rendered images through the KLT tracker and OnlineSegmenter in
+    line (the pipeline of `ms-replay` on an image bag, without DDS), truth from the id mask."""
+    from ms_ros.core.replay_scoring import truth_from_mask
+    from ms_ros.tracking.klt import KLTTracker
+    from msg_conversions.image import to_gray8
+    scene = build_scene(name, seed=seed)
+    tracker = KLTTracker()
+    seg = OnlineSegmenter(background='off', compute_poses=False, **params)
+    out = []
+    for k in range(frames):
+        image, mask = scene.render(k)
+        f = tracker.step(to_gray8(image, scene.encoding))
+        res = seg.process(f['id'].astype(np.int64), f['u'].astype(float), f['v'].astype(float),
+                          f['sigma'].astype(float), stamp=k + 1)
+        if res is not None:
+            out.append(ReplayFrame(k + 1, res.labels, truth_from_mask(res.u, res.v, mask)))
+    return score_replay(out), seg
+
+
+def test_objects_apart_are_not_merged_on_a_short_common_history(monkeypatch):
+    # Enter-leave images, seed 2: the entering and the leaving box translate alike in the image;
+    # over their first 17 common frames their KLT tracks share one 3-D affine subspace within
+    # 0.1-0.2 noise, and short windows find no gain in keeping them apart. They stay apart until
+    # the pose history shows them one body over a window's span (_merge_unproven): measured
+    # 1.2 % wrong and no switch, 4.3 % and 2 switches when the fits had their way.
+    scores, _ = replay_images('enter-leave', 2)
+    assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.02, scores['misclassification']
+    monkeypatch.setattr(OnlineSegmenter, '_merge_unproven', lambda self, *a: False)
+    scores, _ = replay_images('enter-leave', 2)
+    assert scores['id_switches'] >= 1 and scores['misclassification'] >= 0.03

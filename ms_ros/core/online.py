@@ -938,12 +938,14 @@ class OnlineSegmenter:
             return False
         return all(_REJOIN_MARGIN * misfit <= self._joint_misfit(a_ids, c_ids, span) for c_ids in others)
 
-    def _common_span(self, a_ids, b_ids):
-        """(first row, length) of the longest (then newest) span of the window where a_ids and
-        b_ids each have _MIN_MEMBERS complete tracks; None if shorter than _REJOIN_SPAN."""
+    def _common_span(self, a_ids, b_ids, window=None):
+        """(first row, length) of the longest (then newest) span of the window (or of `window`, a
+        SlidingWindow) where a_ids and b_ids each have _MIN_MEMBERS complete tracks; None if
+        shorter than _REJOIN_SPAN."""
         if a_ids.size < _MIN_MEMBERS or b_ids.size < _MIN_MEMBERS:
             return None
-        seen = np.isfinite(self.window.trajectories(np.concatenate([a_ids, b_ids]))).all(axis=2)
+        window = window or self.window
+        seen = np.isfinite(window.trajectories(np.concatenate([a_ids, b_ids]))).all(axis=2)
         n, na = seen.shape[0], a_ids.size
         missing = np.vstack([np.zeros((1, seen.shape[1]), np.int64), np.cumsum(~seen, axis=0)])
         for length in range(n, _REJOIN_SPAN - 1, -1):
@@ -953,12 +955,13 @@ class OnlineSegmenter:
                     return s, length
         return None
 
-    def _joint_misfit(self, a_ids, b_ids, span):
-        """How far the complete tracks of a_ids and of b_ids over span lie from one 3-D affine
-        subspace: the larger median track distance of the two sets, in units of the noise
-        either set leaves alone (inf when one has fewer than _MIN_MEMBERS complete tracks)."""
+    def _joint_misfit(self, a_ids, b_ids, span, window=None):
+        """How far the complete tracks of a_ids and of b_ids over span (of the window, or of
+        `window`) lie from one 3-D affine subspace: the larger median track distance of the two
+        sets, in units of the noise either set leaves alone (inf when one has fewer than
+        _MIN_MEMBERS complete tracks)."""
         s, length = span
-        X = self.window.trajectories(np.concatenate([a_ids, b_ids]))[s:s + length]
+        X = (window or self.window).trajectories(np.concatenate([a_ids, b_ids]))[s:s + length]
         full = np.isfinite(X).all(axis=(0, 2))
         na = a_ids.size
         if full[:na].sum() < _MIN_MEMBERS or full[na:].sum() < _MIN_MEMBERS:
@@ -1107,6 +1110,33 @@ class OnlineSegmenter:
         """Fewest features a group needs to count as an object in the model-order decision."""
         return max(2 * _MIN_MEMBERS, int(np.ceil(self.order_min_fraction * N)))
 
+    def _merge_unproven(self, feature_ids, labels):
+        """Whether the fewer objects of `labels` (of feature_ids) join two objects of the last
+        model that their common history does not show to be one body: over the longest span of
+        the pose history where each has _MIN_MEMBERS complete tracks, shorter than the window
+        (F frames) or with a joint misfit beyond _REJOIN_MISFIT (_joint_misfit).
+
+        A lower order's fit that explains a short window as well as the kept one is absence of
+        evidence, not evidence of one body: an entering and a leaving box that translate alike
+        in the image share one 3-D affine subspace within 0.1-0.2 noise over their first 17
+        common frames (enter-leave images, seed 2), and merging them put 14-22 % of the features
+        on the wrong object for 13 frames.
+        """
+        prev = self._member_labels(feature_ids)
+        history = self._pose_window or self.window
+        for group in np.unique(labels[labels >= 0]):
+            inside = labels == group
+            objs = [o for o in np.unique(prev[inside & (prev >= 0)])
+                    if np.count_nonzero(inside & (prev == o)) >= _MIN_MEMBERS]
+            for i, a in enumerate(objs):
+                for b in objs[i + 1:]:
+                    a_ids, b_ids = feature_ids[prev == a], feature_ids[prev == b]
+                    span = self._common_span(a_ids, b_ids, history)
+                    if span is None or span[1] < self.F or not (
+                            self._joint_misfit(a_ids, b_ids, span, history) <= _REJOIN_MISFIT):
+                        return True
+        return False
+
     def _objects_in_view(self, feature_ids):
         """Objects of the last model that still have an object's worth of these features."""
         prev = self._member_labels(feature_ids)
@@ -1166,6 +1196,9 @@ class OnlineSegmenter:
             # is no new object: it needs no persistence.
             back = self._order < k_w <= self._left[0] and self._frames - self._left[1] <= self.F
             lasted = lasted or back
+            if (lasted and not strong and not gone and k_w < self._order <= in_view
+                    and k_w in orders and self._merge_unproven(feature_ids, orders[k_w][0])):
+                lasted = False
             if lasted or strong or gone:
                 self._order, count = k_w, 0
             self._order_vote = (k_w, count, first)
