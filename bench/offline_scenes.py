@@ -1,14 +1,17 @@
 """Scene check over many seeds in seconds: feature tracks straight into OnlineSegmenter.
 
     .venv/bin/python bench/offline_scenes.py [--seeds 1 2 3 4 5 6 7 8 9 11] [--scenes NAME ...]
-                                             [--param NAME=VALUE ...]
+                                             [--images] [--param NAME=VALUE ...]
 
 The acceptance run (bench/acceptance.py) replays bags in real time through the nodes, and its
 numbers move by a few runs out of 32 from one run to the next with the machine's load. This
 one feeds each scene's synthetic feature tracks (ms-synth --features, the same generator) to
 the segmenter in line (fits in line, no DDS, no clock), so the same code gives the same
-numbers, and many seeds take minutes: the check to run before and after a change. Judged on
-the acceptance targets; writes bench/offline_scenes.json.
+numbers, and many seeds take minutes: the check to run before and after a change. --images
+renders each frame and tracks it with the KLT tracker instead (the image bags' pipeline, truth
+from the id mask), about three times slower: the rod of planar-linear and enter-leave's model
+order behave differently on KLT tracks. Judged on the acceptance targets; writes
+bench/offline_scenes.json.
 """
 import argparse
 import json
@@ -19,28 +22,47 @@ import threadpoolctl
 import yaml
 
 from ms_ros.core.online import OnlineSegmenter
-from ms_ros.core.replay_scoring import ReplayFrame, score_replay
+from ms_ros.core.replay_scoring import ReplayFrame, score_replay, truth_from_mask
 from ms_ros.synth.bags import FeatureTracks
 from ms_ros.synth.scenes import SCENES, build_scene
+from ms_ros.tracking.klt import KLTTracker
+from msg_conversions.image import to_gray8
 
 TARGETS = {'misclassification': 0.03, 'switches_per_100': 1.0, 'pose_deg': 3.0}
 FRAME_NS = 33_333_333
 
 
-def run_scene(name, seed, frames=90, params=None):
-    """Scores of one scene and seed (score_replay), with the camera model judged on; params:
-    OnlineSegmenter keyword arguments."""
-    scene = build_scene(name, seed=seed)
+def _feature_frames(scene, frames):
+    """(ids, u, v, sigma, truth of each feature) per frame of the ideal tracker (ms-synth --features)."""
     tracks = FeatureTracks(scene, np.random.default_rng([scene.seed, 0xFEA7]))
+    for k in range(frames):
+        ids, uv, sigma, labels = tracks.step(k)
+        yield np.asarray(ids, np.int64), uv[:, 0], uv[:, 1], sigma, np.asarray(labels)
+
+
+def _image_frames(scene, frames):
+    """The same per frame from the rendered images through the KLT tracker, truth from the mask."""
+    tracker = KLTTracker()
+    for k in range(frames):
+        image, mask = scene.render(k)
+        f = tracker.step(to_gray8(image, scene.encoding))
+        u, v = f['u'].astype(float), f['v'].astype(float)
+        yield f['id'].astype(np.int64), u, v, f['sigma'].astype(float), truth_from_mask(u, v, mask)
+
+
+def run_scene(name, seed, frames=90, params=None, images=False):
+    """Scores of one scene and seed (score_replay), with the camera model judged on; params:
+    OnlineSegmenter keyword arguments; images: through the KLT tracker."""
+    scene = build_scene(name, seed=seed)
     camera = {'pinhole': 'perspective'}.get(scene.camera.model, scene.camera.model)
     seg = OnlineSegmenter(background='off', camera_model=camera, **(params or {}))
     out = []
-    for k in range(frames):
-        ids, uv, sigma, labels = tracks.step(k)
-        res = seg.process(np.asarray(ids, np.int64), uv[:, 0], uv[:, 1], sigma, stamp=(k + 1) * FRAME_NS)
+    source = _image_frames if images else _feature_frames
+    for k, (ids, u, v, sigma, labels) in enumerate(source(scene, frames)):
+        res = seg.process(ids, u, v, sigma, stamp=(k + 1) * FRAME_NS)
         if res is None:
             continue
-        truth = dict(zip(np.asarray(ids).tolist(), np.asarray(labels).tolist()))
+        truth = dict(zip(ids.tolist(), labels.tolist()))
         out.append(ReplayFrame((k + 1) * FRAME_NS, res.labels, np.array([truth[i] for i in res.ids.tolist()]),
                                dict(zip(res.object_ids.tolist(), res.rotations)), scene.poses(k)[0]))
     return score_replay(out), camera
@@ -51,6 +73,7 @@ def main(argv=None):
     ap.add_argument('--seeds', type=int, nargs='+', default=[1, 2, 3, 4, 5, 6, 7, 8, 9, 11])
     ap.add_argument('--scenes', nargs='+', default=list(SCENES), choices=list(SCENES))
     ap.add_argument('--out', default=str(pathlib.Path(__file__).with_name('offline_scenes.json')))
+    ap.add_argument('--images', action='store_true', help='render the frames and track them with KLT')
     ap.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
                     help='an OnlineSegmenter argument for an A/B run (VALUE read as YAML), repeatable')
     args = ap.parse_args(argv)
@@ -64,7 +87,7 @@ def main(argv=None):
     rows = []
     for name in args.scenes:
         for seed in args.seeds:
-            s, camera = run_scene(name, seed, params=params)
+            s, camera = run_scene(name, seed, params=params, images=args.images)
             per_object = [o['median'] for o in s['pose_error_deg']['per_object']]
             pose = max(per_object) if per_object else None
             row = {'scene': name, 'seed': seed, 'camera': camera, 'misclassification': s['misclassification'],
@@ -82,7 +105,8 @@ def main(argv=None):
                   f'{"pass" if row["pass"] else "FAIL"}', flush=True)
     passed = sum(r['pass'] for r in rows)
     print(f'{passed}/{len(rows)} pass')
-    pathlib.Path(args.out).write_text(json.dumps({'targets': TARGETS, 'params': params, 'rows': rows}, indent=1))
+    pathlib.Path(args.out).write_text(json.dumps({'targets': TARGETS, 'params': params, 'images': args.images,
+                                                  'rows': rows}, indent=1))
 
 
 if __name__ == '__main__':

@@ -1110,6 +1110,21 @@ class OnlineSegmenter:
         """Fewest features a group needs to count as an object in the model-order decision."""
         return max(2 * _MIN_MEMBERS, int(np.ceil(self.order_min_fraction * N)))
 
+    def _fit_count_counts(self, n_fit, k_w, raw, allow_one):
+        """Whether the batch segmenter's own object count n_fit, above the window order k_w
+        (raw: residual gain of each added object), stands as evidence.
+
+        Its choice (subspace silhouette and residual ratio) is evidence too: an entering object
+        with few tracks gains little residual yet. Not against one object whose split gains
+        nothing (k_w 1: one body whose motion is degenerate over the window, which its shape
+        interaction matrix shows as blocks), nor when its last object gains no residual at all:
+        warm-started from an over-split, the batch fit kept two boxes split in two for 13
+        frames (enter-leave images, seed 17: 4.9 % wrong and 2 switches, now 1.0 % and none).
+        """
+        if not raw.get(n_fit - 1, np.inf) > 0.0:
+            return False
+        return k_w > 1 or not allow_one or raw.get(1, np.inf) >= self.order_gain
+
     def _merge_unproven(self, feature_ids, labels):
         """Whether the fewer objects of `labels` (of feature_ids) join two objects of the last
         model that their common history does not show to be one body: over the longest span of
@@ -1158,12 +1173,7 @@ class OnlineSegmenter:
         allow_one = self._order is not None and (self._order == 1 or in_view < self._order)
         k_w, strong, gains, raw, checked = ((n_fit, False, {}, {}, {}) if n_fit <= 1
                                             else self._window_order(orders, N, T, allow_one, rigid))
-        if self._order is not None and n_fit > k_w and (k_w > 1 or not allow_one
-                                                         or raw.get(1, np.inf) >= self.order_gain):
-            # The batch segmenter's own choice (subspace silhouette and residual ratio) is
-            # evidence too: an entering object with few tracks gains little residual yet. (Not
-            # against one object whose split gains nothing: one body whose motion is degenerate
-            # over the window, which its shape interaction matrix shows as blocks.)
+        if self._order is not None and n_fit > k_w and self._fit_count_counts(n_fit, k_w, raw, allow_one):
             k_w = n_fit
         if self._order is not None and k_w < self._order:
             if in_view < self._order:
