@@ -22,32 +22,12 @@ import threadpoolctl
 import yaml
 
 from ms_ros.core.online import OnlineSegmenter
-from ms_ros.core.replay_scoring import ReplayFrame, score_replay, truth_from_mask
-from ms_ros.synth.bags import FeatureTracks
+from ms_ros.core.replay_scoring import ReplayFrame, score_replay
+from ms_ros.synth.frames import feature_frames, klt_frames
 from ms_ros.synth.scenes import SCENES, build_scene
-from ms_ros.tracking.klt import KLTTracker
-from msg_conversions.image import to_gray8
 
 TARGETS = {'misclassification': 0.03, 'switches_per_100': 1.0, 'pose_deg': 3.0}
 FRAME_NS = 33_333_333
-
-
-def _feature_frames(scene, frames):
-    """(ids, u, v, sigma, truth of each feature) per frame of the ideal tracker (ms-synth --features)."""
-    tracks = FeatureTracks(scene, np.random.default_rng([scene.seed, 0xFEA7]))
-    for k in range(frames):
-        ids, uv, sigma, labels = tracks.step(k)
-        yield np.asarray(ids, np.int64), uv[:, 0], uv[:, 1], sigma, np.asarray(labels)
-
-
-def _image_frames(scene, frames):
-    """The same per frame from the rendered images through the KLT tracker, truth from the mask."""
-    tracker = KLTTracker()
-    for k in range(frames):
-        image, mask = scene.render(k)
-        f = tracker.step(to_gray8(image, scene.encoding))
-        u, v = f['u'].astype(float), f['v'].astype(float)
-        yield f['id'].astype(np.int64), u, v, f['sigma'].astype(float), truth_from_mask(u, v, mask)
 
 
 def run_scene(name, seed, frames=90, params=None, images=False):
@@ -57,7 +37,7 @@ def run_scene(name, seed, frames=90, params=None, images=False):
     camera = {'pinhole': 'perspective'}.get(scene.camera.model, scene.camera.model)
     seg = OnlineSegmenter(background='off', camera_model=camera, **(params or {}))
     out = []
-    source = _image_frames if images else _feature_frames
+    source = klt_frames if images else feature_frames
     for k, (ids, u, v, sigma, labels) in enumerate(source(scene, frames)):
         res = seg.process(ids, u, v, sigma, stamp=(k + 1) * FRAME_NS)
         if res is None:

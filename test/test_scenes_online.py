@@ -5,7 +5,7 @@ import threadpoolctl
 
 from ms_ros.core.online import OnlineSegmenter
 from ms_ros.core.replay_scoring import ReplayFrame, score_replay
-from ms_ros.synth.bags import FeatureTracks
+from ms_ros.synth.frames import feature_frames, klt_frames
 from ms_ros.synth.scenes import build_scene
 
 # Multithreaded BLAS on small matrices is ten times slower on a busy machine.
@@ -21,17 +21,15 @@ def replay(name, seed, frames=FRAMES, size=(320, 240), poses=False, **params):
     poses: the segmenter computes them, at the scene's camera model, and they are scored.
     """
     scene = build_scene(name, seed=seed, width=size[0], height=size[1])
-    tracks = FeatureTracks(scene, np.random.default_rng([scene.seed, 0xFEA7]))
     if poses:
         params.setdefault('camera_model', scene.camera.model)
     seg = OnlineSegmenter(background='off', compute_poses=poses, **params)
     out = []
-    for k in range(frames):
-        ids, uv, sigma, labels = tracks.step(k)
+    for k, (ids, u, v, sigma, labels) in enumerate(feature_frames(scene, frames)):
         stamp = (k + 1) * 33_333_333
-        res = seg.process(np.asarray(ids, np.int64), uv[:, 0], uv[:, 1], sigma, stamp=stamp)
+        res = seg.process(ids, u, v, sigma, stamp=stamp)
         if res is not None:
-            truth = dict(zip(np.asarray(ids).tolist(), np.asarray(labels).tolist()))
+            truth = dict(zip(ids.tolist(), labels.tolist()))
             est = dict(zip(res.object_ids.tolist(), res.rotations)) if poses else {}
             out.append(ReplayFrame(stamp, res.labels, np.array([truth[i] for i in res.ids.tolist()]),
                                    est, scene.poses(k)[0] if poses else None))
@@ -159,20 +157,14 @@ def test_a_leaving_box_posed_from_its_shape_turns_as_smoothly_as_it_did_in_view(
 def replay_images(name, seed, frames=90, **params):
     """score_replay of a scene's rendered images through the KLT tracker and OnlineSegmenter in
     line (the pipeline of `ms-replay` on an image bag, without DDS), truth from the id mask."""
-    from ms_ros.core.replay_scoring import truth_from_mask
-    from ms_ros.tracking.klt import KLTTracker
-    from msg_conversions.image import to_gray8
     scene = build_scene(name, seed=seed)
-    tracker = KLTTracker()
     seg = OnlineSegmenter(background='off', compute_poses=False, **params)
     out = []
-    for k in range(frames):
-        image, mask = scene.render(k)
-        f = tracker.step(to_gray8(image, scene.encoding))
-        res = seg.process(f['id'].astype(np.int64), f['u'].astype(float), f['v'].astype(float),
-                          f['sigma'].astype(float), stamp=k + 1)
+    for k, (ids, u, v, sigma, labels) in enumerate(klt_frames(scene, frames)):
+        res = seg.process(ids, u, v, sigma, stamp=k + 1)
         if res is not None:
-            out.append(ReplayFrame(k + 1, res.labels, truth_from_mask(res.u, res.v, mask)))
+            truth = dict(zip(ids.tolist(), labels.tolist()))
+            out.append(ReplayFrame(k + 1, res.labels, np.array([truth[i] for i in res.ids.tolist()])))
     return score_replay(out), seg
 
 
@@ -197,6 +189,7 @@ def test_an_over_split_the_fit_keeps_by_warm_start_is_not_taken_for_evidence(mon
     scores, _ = replay_images('enter-leave', 17)
     assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.02, scores['misclassification']
     monkeypatch.setattr(OnlineSegmenter, '_fit_count_counts',
-                        lambda self, n_fit, k_w, raw, allow_one: k_w > 1 or not allow_one or raw.get(1, np.inf) >= 3.0)
+                        lambda self, n_fit, k_w, raw, allow_one:
+                        k_w > 1 or not allow_one or raw.get(1, np.inf) >= self.order_gain)
     scores, _ = replay_images('enter-leave', 17)
     assert scores['id_switches'] >= 1 and scores['misclassification'] >= 0.03

@@ -34,7 +34,7 @@ from ms_ros.core.pose_tracking import (CAMERA_MODELS, SIGMA_FLOOR, RotationChain
 from ms_ros.core.registry import make_segmenter
 from ms_ros.core.shape_motion import svd_by_gram
 from ms_ros.core.rotation_filter import RotationFilter
-from ms_ros.core.replay_scoring import relative_rotation_error_deg, rotation_angle_deg
+from ms_ros.core.replay_scoring import relative_rotation_error_deg
 from ms_ros.core.window import SlidingWindow, run_lengths
 
 # A plane's window fit whose rotations misfit the published ones by more than this (mean squared
@@ -949,10 +949,11 @@ class OnlineSegmenter:
         n, na = seen.shape[0], a_ids.size
         missing = np.vstack([np.zeros((1, seen.shape[1]), np.int64), np.cumsum(~seen, axis=0)])
         for length in range(n, _REJOIN_SPAN - 1, -1):
-            for s in range(n - length, -1, -1):
-                full = missing[s + length] == missing[s]
-                if full[:na].sum() >= _MIN_MEMBERS and full[na:].sum() >= _MIN_MEMBERS:
-                    return s, length
+            # Row s: which tracks are complete over rows s .. s + length - 1 (every start at once).
+            full = missing[length:] == missing[:-length]
+            ok = (full[:, :na].sum(axis=1) >= _MIN_MEMBERS) & (full[:, na:].sum(axis=1) >= _MIN_MEMBERS)
+            if ok.any():
+                return int(np.flatnonzero(ok)[-1]), length
         return None
 
     def _joint_misfit(self, a_ids, b_ids, span, window=None):
@@ -1465,15 +1466,14 @@ class OnlineSegmenter:
         frames, and kept the offset after it came back.
         """
         held = self._jump_held.get(obj, 0)
-        last, published = self.pose_chains.published(obj)
-        if (held >= _PLANE_HOLD_FRAMES or last.size <= _JUMP_RATE_FRAMES or stamps.size < 2
-                or last[-1] != stamps[-2]):
+        last, _ = self.pose_chains.published(obj)
+        # (The chain's recent turn, not the fit's own: a fit that far off jumps within itself.)
+        turn = self.pose_chains.mean_turn(obj, _JUMP_RATE_FRAMES)
+        if held >= _PLANE_HOLD_FRAMES or turn is None or stamps.size < 2 or last[-1] != stamps[-2]:
             self._jump_held[obj] = 0
             return False
         step = self.pose_chains.step_deg(obj, stamps, R_w, anchor)
-        # (The chain's recent turn, not the fit's own: a fit that far off jumps within itself.)
-        rate = rotation_angle_deg(published[-1] @ published[-1 - _JUMP_RATE_FRAMES].T) / _JUMP_RATE_FRAMES
-        jumps = step is not None and step > rate + _POSE_JUMP_DEG
+        jumps = step is not None and step > np.degrees(np.linalg.norm(turn)) + _POSE_JUMP_DEG
         self._jump_held[obj] = held + 1 if jumps else 0
         return jumps
 

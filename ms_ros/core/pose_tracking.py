@@ -263,11 +263,19 @@ class RotationChains:
         frame over the last EXTRAPOLATION_FRAMES published; None without enough of them."""
         if self.smoother is not None:
             return self.smoother.predict(obj, stamp)
-        if len(chain) <= EXTRAPOLATION_FRAMES:
+        step = self.mean_turn(obj, EXTRAPOLATION_FRAMES)
+        if step is None:
+            return None
+        return Rotation.from_rotvec(step).as_matrix() @ next(reversed(chain.values()))
+
+    def mean_turn(self, obj, frames):
+        """Rotation vector (3,) of obj's mean turn a published frame over its last `frames`
+        published ones, None with no more than that many published."""
+        chain = self._chains.get(int(obj), {})
+        if len(chain) <= frames:
             return None
         Rs = list(chain.values())
-        step = Rotation.from_matrix(Rs[-1] @ Rs[-1 - EXTRAPOLATION_FRAMES].T).as_rotvec() / EXTRAPOLATION_FRAMES
-        return Rotation.from_rotvec(step).as_matrix() @ Rs[-1]
+        return Rotation.from_matrix(Rs[-1] @ Rs[-1 - frames].T).as_rotvec() / frames
 
     def _chained(self, chain, stamps, R_w, anchor):
         """(rotation at stamps[-1] in the chain's gauge, the window's newest rotation under the
@@ -327,16 +335,16 @@ def acceleration_level(stamps, rotations, period, lag=10, min_lag=3):
     if lag < min_lag:
         return None
 
-    def over_lag(times, values, diff):
+    def over_lag(times, diff):
         j = np.searchsorted(times, times + lag - 0.5)
         i = np.flatnonzero(j < times.size)
         j = j[i]
         return 0.5 * (times[i] + times[j]), diff(i, j) / (times[j] - times[i])[:, None]
 
-    mid, rates = over_lag(t, None, lambda i, j: Rotation.from_matrix(R[j] @ np.swapaxes(R[i], 1, 2)).as_rotvec())
+    mid, rates = over_lag(t, lambda i, j: Rotation.from_matrix(R[j] @ np.swapaxes(R[i], 1, 2)).as_rotvec())
     if mid.size < 2:
         return None
-    _, acc = over_lag(mid, rates, lambda i, j: rates[j] - rates[i])
+    _, acc = over_lag(mid, lambda i, j: rates[j] - rates[i])
     if acc.size == 0:
         return None
     return float(np.sqrt(np.mean(np.sum(acc ** 2, axis=1))))
