@@ -1153,6 +1153,25 @@ class OnlineSegmenter:
                         return True
         return False
 
+    def _returning(self, feature_ids, labels):
+        """Whether a group of `labels` (of feature_ids) is an object that left the view coming
+        back: most of its tracks (and at least _MIN_MEMBERS) were first seen after it left
+        (self._left). An object that left had fewer than _MIN_MEMBERS tracks, so whatever comes
+        back is tracked anew; a split of a body still in view is made of its old tracks. (After
+        the leaving box left, the staying one split in two on gains at the bar, 3.0-3.2, and the
+        split was taken at once for the leaving box back: enter-leave images seeds 11, 20.)"""
+        X = self.window.trajectories(feature_ids)
+        seen = np.isfinite(X[..., 0])
+        # Rows from a track's first sighting in the window to the newest, inclusive.
+        age = self.window.fill - np.argmax(seen, axis=0)
+        new = seen.any(axis=0) & (age <= self._frames - self._left[1])
+        for group in np.unique(labels[labels >= 0]):
+            inside = labels == group
+            n_new = int(np.count_nonzero(new & inside))
+            if n_new >= _MIN_MEMBERS and 2 * n_new > np.count_nonzero(inside):
+                return True
+        return False
+
     def _objects_in_view(self, feature_ids):
         """Objects of the last model that still have an object's worth of these features."""
         prev = self._member_labels(feature_ids)
@@ -1205,7 +1224,8 @@ class OnlineSegmenter:
             lasted = count >= need or (count >= 2 and self._frames - first + 1 >= need)
             # An object that left the view a moment ago coming back (out from behind another)
             # is no new object: it needs no persistence.
-            back = self._order < k_w <= self._left[0] and self._frames - self._left[1] <= self.F
+            back = (self._order < k_w <= self._left[0] and self._frames - self._left[1] <= self.F
+                    and self._returning(feature_ids, orders[k_w][0] if k_w in orders else labels))
             lasted = lasted or back
             if (lasted and not strong and not gone and k_w < self._order <= in_view
                     and k_w in orders and self._merge_unproven(feature_ids, orders[k_w][0])):
