@@ -193,3 +193,16 @@ def test_an_over_split_the_fit_keeps_by_warm_start_is_not_taken_for_evidence(mon
                         k_w > 1 or not allow_one or raw.get(1, np.inf) >= self.order_gain)
     scores, _ = replay_images('enter-leave', 17)
     assert scores['id_switches'] >= 1 and scores['misclassification'] >= 0.03
+
+
+def test_a_split_of_the_box_still_in_view_is_not_taken_for_the_one_that_left(monkeypatch):
+    # Enter-leave images, seed 20: after the leaving box left, the staying one split in two on
+    # gains at the bar (3.0-3.2), and the split passed at once as the leaving box back (no
+    # persistence asked of an object coming back). Its groups are made of old tracks; what
+    # comes back is tracked anew (_returning). Measured 0.31 % and no switch; 2.37 % and 2
+    # switches before.
+    scores, _ = replay_images('enter-leave', 20)
+    assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.015, scores['misclassification']
+    monkeypatch.setattr(OnlineSegmenter, '_returning', lambda self, feature_ids, labels: True)
+    scores, _ = replay_images('enter-leave', 20)
+    assert scores['id_switches'] >= 1
