@@ -146,6 +146,47 @@ def test_planar_object_rotations_section_8():
     assert relative_rotation_error_deg(recover_shape_and_motion(X, sigma=1e-3).rotations, R) < 1e-3
 
 
+def planar_fit_errors(cases, sigma):
+    """Relative rotation errors (deg) of recover_shape_and_motion on (X, R) cases, each fitted as a plane."""
+    errors = []
+    for X, R in cases:
+        m = recover_shape_and_motion(X, sigma=sigma)
+        assert m.degenerate == 'planar'
+        errors.append(relative_rotation_error_deg(m.rotations, R))
+    return np.array(errors)
+
+
+def rolling_strip(seed, F=30, P=40, noise=0.05, roll=30.0, width=40.0):
+    """(F, P, 2) pixels of a strip 300 px long and 2 width px wide rolling about its length from
+    face-on by `roll` deg, turning in the image by 10 deg; true R (F, 3, 3)."""
+    rng = np.random.default_rng(seed)
+    S = np.vstack([rng.uniform(-150, 150, P), rng.uniform(-width, width, P), np.zeros(P)])
+    S -= S.mean(axis=1, keepdims=True)
+    t = np.linspace(0.0, 1.0, F)
+    R = (Rotation.from_euler('z', (10.0 * t + rng.uniform(0, 90))[:, None], degrees=True)
+         * Rotation.from_euler('x', (roll * t)[:, None], degrees=True)).as_matrix()
+    centre = rng.uniform(200, 400, 2) + np.outer(t, [20.0, -10.0])
+    X = np.einsum('fij,jp->fpi', R[:, :2], S) + centre[:, None, :]
+    return X + rng.normal(scale=noise, size=X.shape), R
+
+
+def test_a_strip_rolling_about_its_length_is_posed_from_its_face_on_frame(monkeypatch):
+    # Its constraints hold for a whole family of tilts (wide and steep .. narrow and edge-on).
+    # Least squares alone takes the edge-on end in 7 of these 12 windows, where the 30 deg roll
+    # reads as ~0 (29.4 deg errors); from there the least tilted member, frame 0 face-on, is
+    # taken (_least_tilt; measured 0.6-1.8 deg). Windows that least squares leaves inside the
+    # family keep their fit (5.1-15.1 deg: the data do not tell).
+    import ms_ros.core.shape_motion as sm
+
+    e = planar_fit_errors((rolling_strip(seed) for seed in range(12)), sigma=0.05)
+    monkeypatch.setattr(sm, '_least_tilt', lambda A, G, l, cost: l)
+    e_ls = planar_fit_errors((rolling_strip(seed) for seed in range(12)), sigma=0.05)
+    edge_on = e_ls > 20.0
+    assert np.count_nonzero(edge_on) >= 5, np.round(e_ls, 2)
+    assert e[edge_on].max() < 3.0, np.round(e, 2)
+    assert np.all(e[~edge_on] <= e_ls[~edge_on] + 0.1), (np.round(e, 2), np.round(e_ls, 2))
+
+
 def test_noise_model_decides_the_degeneracy():
     X, _, _, _ = rigid_body(5, noise=0.1)
     assert recover_shape_and_motion(X, sigma=np.full(40, 0.1)).degenerate == 'general'
@@ -219,12 +260,7 @@ def tracked_image(rng, R, S, noise, drift):
 def test_near_fronto_parallel_plane_keeps_one_tilt_branch():
     # One frame whose tilt the noise shrinks let the frame-by-frame choice cross to the other
     # branch for the rest of the window (3 of these 10 windows: 8 deg errors before the fix).
-    errors = []
-    for seed in range(10):
-        X, R = near_frontal_plane(seed)
-        m = recover_shape_and_motion(X, sigma=0.5)
-        assert m.degenerate == 'planar'
-        errors.append(relative_rotation_error_deg(m.rotations, R))
+    errors = planar_fit_errors((near_frontal_plane(seed) for seed in range(10)), sigma=0.5)
     assert max(errors) < 5.5 and np.median(errors) < 4.0, np.round(errors, 2)   # measured max 4.4
 
 
