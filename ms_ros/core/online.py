@@ -598,6 +598,8 @@ class OnlineSegmenter:
         self._order_vote = (None, 0, 0)            # (proposed count, successive fits, first frame)
         self._confirmed = 0                        # object count last reached on strong evidence
         self._left = (0, -1)                       # (object count before one left the view, frame)
+        # The last model's members then (ids, objects) and the objects that stayed in view.
+        self._left_members = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64))
         self._vanished = {}                        # object id gone from the model -> frame it went
         self._footprint = {}                       # object id -> (lo, hi, image velocity, frame): _record_footprints
         self._order_since = 0                      # frame of the first model
@@ -1155,19 +1157,17 @@ class OnlineSegmenter:
 
     def _returning(self, feature_ids, labels):
         """Whether a group of `labels` (of feature_ids) is an object that left the view coming
-        back: most of its tracks (and at least _MIN_MEMBERS) were first seen after it left
-        (self._left). An object that left had fewer than _MIN_MEMBERS tracks, so whatever comes
-        back is tracked anew; a split of a body still in view is made of its old tracks. (After
-        the leaving box left, the staying one split in two on gains at the bar, 3.0-3.2, and the
-        split was taken at once for the leaving box back: enter-leave images seeds 11, 20.)"""
-        X = self.window.trajectories(feature_ids)
-        seen = np.isfinite(X[..., 0])
-        # Rows from a track's first sighting in the window to the newest, inclusive.
-        age = self.window.fill - np.argmax(seen, axis=0)
-        new = seen.any(axis=0) & (age <= self._frames - self._left[1])
+        back: most of its tracks (and at least _MIN_MEMBERS) were no members of an object that
+        stayed in view when it left (self._left_members): tracked anew, or its own tracks found
+        again. A split of a body still in view is made of that body's tracks. (After the leaving
+        box left, the staying one split in two on gains at the bar, 3.0-3.2, and the split was
+        taken at once for the leaving box back: enter-leave images seeds 11, 20.)"""
+        ids, objs, stayed = self._left_members
+        prev = _labels_of(ids, objs, feature_ids)
+        foreign = ~np.isin(prev, stayed)
         for group in np.unique(labels[labels >= 0]):
             inside = labels == group
-            n_new = int(np.count_nonzero(new & inside))
+            n_new = int(np.count_nonzero(foreign & inside))
             if n_new >= _MIN_MEMBERS and 2 * n_new > np.count_nonzero(inside):
                 return True
         return False
@@ -1199,6 +1199,10 @@ class OnlineSegmenter:
             if in_view < self._order:
                 # An object left the view: fewer objects at once (but never below the window's).
                 self._left = (self._order, self._frames)
+                prev = self._member_labels(feature_ids)
+                counts = np.bincount(prev[prev >= 0]) if (prev >= 0).any() else np.zeros(0, np.int64)
+                self._left_members = (self._member_ids.copy(), self._member_obj.copy(),
+                                      np.flatnonzero(counts >= _MIN_MEMBERS))
                 k_w, strong = max(k_w, in_view), True
             elif all((raw if k < self._confirmed else checked).get(k, 0.0) >= self.order_gain
                      for k in range(k_w, self._order)):
