@@ -26,6 +26,19 @@ FEATURES_TOPIC = '/features'
 LABELS_TOPIC = '/ground_truth/labels'
 
 
+
+# Decimals the true poses are written with: machines whose BLAS kernels differ compute them a
+# few units in the last place apart (1e-19 on a 3 x 3 product, AMD EPYC against the machine
+# that made the bundled bags), and the same seed must give the same bag, byte for byte.
+POSE_DECIMALS = 12
+
+
+def _true_poses(scene, k):
+    """scene.poses(k) rounded to POSE_DECIMALS, so that bags do not depend on the machine."""
+    R, x = scene.poses(k)
+    return np.round(R, POSE_DECIMALS), np.round(x, POSE_DECIMALS)
+
+
 def frame_stamp_ns(k):
     """Stamp of frame k: START_NS + k / 30 s, in integer nanoseconds."""
     return START_NS + (int(k) * 1_000_000_000) // FRAME_RATE
@@ -61,7 +74,7 @@ def write_image_bag(scene, out, frames, progress=None, custom_data=None, zstd_le
             stamp = frame_stamp_ns(k)
             header = make_header(stamp, FRAME_ID)
             img, mask = scene.render(k)
-            R, x = scene.poses(k)
+            R, x = _true_poses(scene, k)
             image = numpy_to_image(img, scene.encoding, header)
             bag.write(image_t, stamp, serialize_message(image))
             bag.write(info_t, stamp, serialize_message(_camera_info(scene, header)))
@@ -161,7 +174,7 @@ def write_feature_bag(scene, out, frames, progress=None, custom_data=None, drop_
             stamp = frame_stamp_ns(k)
             header = make_header(stamp, FRAME_ID)
             ids, uv, sigma, labels = tracks.step(k)
-            R, x = scene.poses(k)
+            R, x = _true_poses(scene, k)
             bag.write(feat_t, stamp, serialize_message(
                 features_to_cloud(make_features(ids, uv, sigma), header)))
             bag.write(labels_t, stamp, serialize_message(
