@@ -1173,10 +1173,14 @@ class OnlineSegmenter:
         return False
 
     def _objects_in_view(self, feature_ids):
-        """Objects of the last model that still have an object's worth of these features."""
+        """How many objects of the last model still have an object's worth of these features."""
+        return int(self._objects_with_members(feature_ids).size)
+
+    def _objects_with_members(self, feature_ids):
+        """Ids of the objects of the last model that still have an object's worth of these features."""
         prev = self._member_labels(feature_ids)
         counts = np.bincount(prev[prev >= 0]) if (prev >= 0).any() else np.zeros(0, np.int64)
-        return int(np.count_nonzero(counts >= _MIN_MEMBERS))
+        return np.flatnonzero(counts >= _MIN_MEMBERS)
 
     def _consistent_order(self, labels, orders, feature_ids, T, rigid=None):
         """Labels of the object count kept over time (hysteresis on the per-window model order).
@@ -1199,10 +1203,8 @@ class OnlineSegmenter:
             if in_view < self._order:
                 # An object left the view: fewer objects at once (but never below the window's).
                 self._left = (self._order, self._frames)
-                prev = self._member_labels(feature_ids)
-                counts = np.bincount(prev[prev >= 0]) if (prev >= 0).any() else np.zeros(0, np.int64)
                 self._left_members = (self._member_ids.copy(), self._member_obj.copy(),
-                                      np.flatnonzero(counts >= _MIN_MEMBERS))
+                                      self._objects_with_members(feature_ids))
                 k_w, strong = max(k_w, in_view), True
             elif all((raw if k < self._confirmed else checked).get(k, 0.0) >= self.order_gain
                      for k in range(k_w, self._order)):

@@ -218,8 +218,7 @@ def _least_tilt(A, G, l, cost):
     null = np.linalg.svd(_planar_residual(G, l)[1])[2][-1]
 
     def misfit(k, v):
-        r, _ = _planar_residual(G, l + (k * k - 1.0) * v)
-        return float(r @ r)
+        return _planar_misfit(G, l + (k * k - 1.0) * v)
 
     v = min((v_shape, null * (null @ v_shape)), key=lambda v: misfit(_FLAT_SHRINK, v))
     if not misfit(_FLAT_SHRINK, v) <= _FLAT_RISE * cost + 1e-12:
@@ -236,8 +235,7 @@ def _least_tilt(A, G, l, cost):
         lo, hi = (mid, hi) if fits(mid) else (lo, mid)
     stretched = l + (lo * lo - 1.0) * v
     face_on = _face_on(G, stretched)
-    r, _ = _planar_residual(G, face_on)
-    return face_on if float(r @ r) <= _FACE_ON_COST * cost + 1e-12 else stretched
+    return face_on if _planar_misfit(G, face_on) <= _FACE_ON_COST * cost + 1e-12 else stretched
 
 
 def _face_on(G, l):
@@ -256,6 +254,12 @@ def _face_on(G, l):
 def _planar_residual(G, l):
     """lambda_max(N_f) - 1 (F,) and its Jacobian (F, 3) in l = (L11, L12, L22)."""
     return _planar_eigen(G, l, upper=True)
+
+
+def _planar_misfit(G, l):
+    """Sum of squares of _planar_residual at l."""
+    r, _ = _planar_residual(G, l)
+    return float(r @ r)
 
 
 def _planar_eigen(G, l, upper):

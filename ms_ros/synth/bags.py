@@ -26,10 +26,9 @@ FEATURES_TOPIC = '/features'
 LABELS_TOPIC = '/ground_truth/labels'
 
 
-
-# Decimals the true poses are written with: machines whose BLAS kernels differ compute them a
-# few units in the last place apart (1e-19 on a 3 x 3 product, AMD EPYC against the machine
-# that made the bundled bags), and the same seed must give the same bag, byte for byte.
+# Decimals the true poses are written with: machines whose numpy picks other SIMD kernels
+# (AVX2 only, as on this AMD EPYC, against AVX-512) compute them a few units in the last place
+# apart (1e-19), and the same seed must give the same bag, byte for byte.
 POSE_DECIMALS = 12
 
 
