@@ -185,14 +185,16 @@ def test_an_over_split_the_fit_keeps_by_warm_start_is_not_taken_for_evidence(mon
     # Enter-leave images, seed 17: the first fits split two boxes in two; warm-started from
     # that, the batch fit kept four groups for 13 frames although the fourth gained no
     # residual (-11 to +1), and its own count overrode the window order's three
-    # (_fit_count_counts). Measured: 1.0 % and no switch; 4.9 % and 2 switches before.
+    # (_fit_count_counts). Measured: 1.0 % and no switch; 1.4 % and 1 switch without it
+    # (4.9 % and 2 switches before outliers were also found by their leverage).
     scores, _ = replay_images('enter-leave', 17)
     assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.02, scores['misclassification']
+    fixed = scores['misclassification']
     monkeypatch.setattr(OnlineSegmenter, '_fit_count_counts',
                         lambda self, n_fit, k_w, raw, allow_one:
                         k_w > 1 or not allow_one or raw.get(1, np.inf) >= self.order_gain)
     scores, _ = replay_images('enter-leave', 17)
-    assert scores['id_switches'] >= 1 and scores['misclassification'] >= 0.03
+    assert scores['id_switches'] >= 1 and scores['misclassification'] > fixed
 
 
 def test_a_split_of_the_box_still_in_view_is_not_taken_for_the_one_that_left(monkeypatch):

@@ -92,6 +92,23 @@ def test_gross_outlier_trajectories_are_labelled_minus_one():
     assert misclassification(labels[:-4], truth) <= 0.01
 
 
+def test_a_junk_trajectory_that_takes_a_direction_of_its_group_is_flagged_by_its_leverage():
+    # The window of the test above, labelled as the clustering left it on an AVX2 machine:
+    # junk 102 bends group 0's least-squares 3-D subspace to itself (leverage 0.98), fits it
+    # best of all, and the trim by own distance alone keeps it.
+    from ms_ros.core.subspace import flag_outliers, subspace_leverage
+    X, truth = rigid_scene(2, seed=6)
+    junk = np.random.default_rng(0).uniform(0, 600, size=(X.shape[0], 4, 2))
+    Xo = np.concatenate([X, junk], axis=1)
+    W = np.concatenate([Xo[:, :, 0], Xo[:, :, 1]])
+    labels = np.concatenate([truth, [1, 1, 0, 1]])
+    clean = subspace_leverage(W[:, :-4], truth == 0, 3)
+    assert clean.max() < 0.3 and np.isclose(clean.sum(), 3.0)
+    flagged = flag_outliers(W, labels, 2, 3, 100.0)
+    assert (flagged[-4:] == -1).all() and (flagged[:-4] == truth).all()
+    assert flag_outliers(W, labels, 2, 3, 100.0, max_leverage=np.inf)[-2] == 0
+
+
 def test_learned_attributes_follow_the_estimator_contract():
     X, _ = rigid_scene(2, seed=7)
     model = registry.make_segmenter('sim', n_objects=2)

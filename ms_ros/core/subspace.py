@@ -14,6 +14,11 @@ import scipy.linalg
 
 from ms_ros.core.missing import outer_rows
 
+# A member carrying more than this share of its group's subspace has bent the fit to itself
+# (clean groups of 50: at most 0.19; the junk of test_sim: 0.98; a KLT track of enter-leave
+# images 2 that fits the other 41 of a degenerate box's tracks 50x worse than any of them: 0.98).
+MAX_LEVERAGE = 0.5
+
 _SYEVR, _SYEVR_LWORK = scipy.linalg.get_lapack_funcs(('syevr', 'syevr_lwork'), dtype=np.float64)
 
 
@@ -144,6 +149,17 @@ def subspace_silhouette(D, labels):
     return float(np.mean((b - a) / denom))
 
 
+def subspace_leverage(W, members, d):
+    """(n_members,) leverage of each member column in its group's best affine d-subspace.
+
+    h_i = sum_k t_ik^2 / sum_i' t_i'k^2 with t the member's coordinates along the subspace's
+    principal directions: the share of each direction's energy a member carries (mean d / n).
+    """
+    C = W[:, members] - W[:, members].mean(axis=1, keepdims=True)
+    T = top_eigenvectors(C @ C.T, d).T @ C
+    return ((T ** 2) / np.maximum((T ** 2).sum(axis=1, keepdims=True), np.finfo(float).tiny)).sum(axis=0)
+
+
 def residual_outliers(D, factor):
     """Mask of points whose RMS distance to every subspace exceeds factor x the median such distance."""
     nearest = np.sqrt(D.min(axis=0))
@@ -152,13 +168,17 @@ def residual_outliers(D, factor):
     return nearest > factor * max(scale, np.finfo(float).tiny)
 
 
-def flag_outliers(W, labels, k, d, factor, observed=None, n_iter=2, trim=0.2, D=None):
+def flag_outliers(W, labels, k, d, factor, observed=None, n_iter=2, trim=0.2, D=None,
+                  max_leverage=None):
     """Labels with gross outliers set to -1, refitting the subspaces without them each round.
 
     A trajectory far from every object subspace (a tracking failure) would otherwise pull the
     least-squares subspace of its group towards itself and hide. D: the distances of `labels`
     when the caller has them already (affine_subspace_distances(W, labels, k, d, observed)).
+    max_leverage: members above it start flagged too (None: MAX_LEVERAGE).
     """
+    if max_leverage is None:
+        max_leverage = MAX_LEVERAGE
     # Start from trimmed fits: each group refitted without its worst-fitting fifth, which
     # removes the pull of any gross outlier while barely moving a clean group's subspace.
     if D is None:
@@ -170,6 +190,9 @@ def flag_outliers(W, labels, k, d, factor, observed=None, n_iter=2, trim=0.2, D=
         members = labels == j
         if members.sum() >= 2 * (d + 2):
             flagged |= members & (own > np.quantile(own[members], 1.0 - trim))
+            # A junk trajectory of large norm can take a direction of its group's subspace
+            # for itself and fit it best of all; its leverage gives it away.
+            flagged[members] |= subspace_leverage(W, members, d) > max_leverage
     for _ in range(n_iter):
         # Nothing flagged (the usual second round): the fit of `labels` itself, known already.
         D = D_labels if not flagged.any() else affine_subspace_distances(
