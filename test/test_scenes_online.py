@@ -154,17 +154,23 @@ def test_a_leaving_box_posed_from_its_shape_turns_as_smoothly_as_it_did_in_view(
     assert leaving_median() > 4.0
 
 
-def replay_images(name, seed, frames=90, **params):
+def replay_images(name, seed, frames=90, poses=False, **params):
     """score_replay of a scene's rendered images through the KLT tracker and OnlineSegmenter in
-    line (the pipeline of `ms-replay` on an image bag, without DDS), truth from the id mask."""
+    line (the pipeline of `ms-replay` on an image bag, without DDS), truth from the id mask;
+    poses: computed at the scene's camera model, 30 Hz stamps, and scored."""
     scene = build_scene(name, seed=seed)
-    seg = OnlineSegmenter(background='off', compute_poses=False, **params)
+    if poses:
+        params.setdefault('camera_model', scene.camera.model)
+    seg = OnlineSegmenter(background='off', compute_poses=poses, **params)
     out = []
     for k, (ids, u, v, sigma, labels) in enumerate(klt_frames(scene, frames)):
-        res = seg.process(ids, u, v, sigma, stamp=k + 1)
+        stamp = (k + 1) * 33_333_333 if poses else k + 1
+        res = seg.process(ids, u, v, sigma, stamp=stamp)
         if res is not None:
             truth = dict(zip(ids.tolist(), labels.tolist()))
-            out.append(ReplayFrame(k + 1, res.labels, np.array([truth[i] for i in res.ids.tolist()])))
+            est = dict(zip(res.object_ids.tolist(), res.rotations)) if poses else {}
+            out.append(ReplayFrame(stamp, res.labels, np.array([truth[i] for i in res.ids.tolist()]),
+                                   est, scene.poses(k)[0] if poses else None))
     return score_replay(out), seg
 
 
@@ -208,3 +214,17 @@ def test_a_split_of_the_box_still_in_view_is_not_taken_for_the_one_that_left(mon
     monkeypatch.setattr(OnlineSegmenter, '_returning', lambda self, feature_ids, labels: True)
     scores, _ = replay_images('enter-leave', 20)
     assert scores['id_switches'] >= 1
+
+
+def test_a_leaving_box_does_not_take_the_jumps_of_fits_weaker_than_its_kept_shape(monkeypatch):
+    # Enter-leave images, seed 26: while the leaving box goes out of view its kept shape fails
+    # to pose some frames, and fits of its last tracks, judged weaker than that shape, stood
+    # and turned it by several degrees in a frame (_asks_jump). Measured: median 0.8 deg;
+    # 4.3 when only short fits were checked.
+    def leaving_median():
+        scores, _ = replay_images('enter-leave', 26, poses=True)
+        return {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}[2]
+    assert leaving_median() <= 2.0
+    monkeypatch.setattr(OnlineSegmenter, '_asks_jump',
+                        lambda self, obj, span, weaker: self._hiding(obj) and span <= 10)
+    assert leaving_median() > 3.0

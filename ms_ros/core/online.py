@@ -1480,11 +1480,10 @@ class OnlineSegmenter:
         """Whether a window fit would turn obj's published rotation in one frame by more than
         _POSE_JUMP_DEG beyond its mean turn a frame over the last _JUMP_RATE_FRAMES published;
         then the object turns on at its recent rate (update with extrapolate), for at most
-        _PLANE_HOLD_FRAMES frames in a row. (Asked only of short fits, at most _JUMP_SPAN
-        frames, of hiding objects: a long fit's or one in full view's large step is mostly the
-        chain mended. Asked of every fit, transparent seed 19's plane went 0.9 -> 3.7 deg,
-        three-bodies 6 1.1 -> 3.0; of hiding objects' fits of any span, the leaving box of
-        enter-leave 26 1.4 -> 13.6.)
+        _PLANE_HOLD_FRAMES frames in a row. (Asked only of the fits _asks_jump names: a long
+        fit's or one in full view's large step is mostly the chain mended. Asked of every fit,
+        transparent seed 19's plane went 0.9 -> 3.7 deg, three-bodies 6 1.1 -> 3.0; of hiding
+        objects' fits of any span, the leaving box of enter-leave 26 1.4 -> 13.6.)
 
         A fit of the few tracks left of a hiding object, or of the first frames of one coming
         back, can be far off and be chained onto published frames that were held: occlusion
@@ -1502,6 +1501,18 @@ class OnlineSegmenter:
         jumps = step is not None and step > np.degrees(np.linalg.norm(turn)) + _POSE_JUMP_DEG
         self._jump_held[obj] = held + 1 if jumps else 0
         return jumps
+
+    def _asks_jump(self, obj, span, weaker):
+        """Whether a fit of obj over `span` frames is checked for a jump (_jumps): obj is hiding,
+        and the fit is short (_JUMP_SPAN) or was judged weaker than obj's cached shape
+        (_weaker_than) and stands only because that shape no longer poses the frame.
+
+        Enter-leave feature tracks, seed 27: the leaving box's shape failed to pose 15 of its
+        last 17 frames, and fits of its last 42 -> 6 tracks over 37-51 frames took their turn,
+        each step 9-11 deg where it turns 0.3 (median 21.7 deg; 11.6 held). Images, seed 26:
+        4.3 -> 0.8 deg.
+        """
+        return self._hiding(obj) and (span <= _JUMP_SPAN or weaker)
 
     def _hiding(self, obj):
         """Whether obj has lost a share _HIDING of the most features it had in view over the last F frames."""
@@ -1673,7 +1684,9 @@ class OnlineSegmenter:
             unknown = R_w is None and (motion is None or member_ids is None)
             general = R_w is not None and motion is not None and motion.degenerate == 'general'
             depth = self._depth_info(member_ids, win_stamps, sigma) if general else None
-            if model is not None and self._weaker_than(int(obj), model, R_w, motion, win_stamps, member_ids, depth):
+            weaker = model is not None and self._weaker_than(int(obj), model, R_w, motion, win_stamps,
+                                                             member_ids, depth)
+            if weaker:
                 # The window's tracks fix depth less than the cached shape's did, or most of
                 # the object is hidden (behind another, or leaving the view) and the tracks left
                 # are flat (one face of a box), far fewer or much shorter than the ones the
@@ -1694,9 +1707,12 @@ class OnlineSegmenter:
             if (R_w is not None and motion is not None and motion.degenerate == 'planar'
                     and self._holds_plane_branch(int(obj), win_stamps, R_w, anchor)):
                 R_w, unknown = None, True
-            if (R_w is not None and win_stamps.size <= _JUMP_SPAN and self._hiding(int(obj))
+            if (R_w is not None and self._asks_jump(int(obj), win_stamps.size, weaker)
                     and self._jumps(int(obj), win_stamps, R_w, anchor)):
                 R_w, unknown = None, True
+                if weaker:
+                    # The shape stays, to be tried again on the next frame.
+                    self._pose_models[int(obj)] = model
             info = (window_information(motion, self._pose_camera, sigma)
                     if R_w is not None and self.pose_chains.smoother is not None else None)
             rotations[k] = self.pose_chains.update(int(obj), win_stamps, R_w, anchor, info, extrapolate=unknown)
