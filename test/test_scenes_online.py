@@ -21,12 +21,19 @@ def replay(name, seed, frames=FRAMES, size=(320, 240), poses=False, **params):
     poses: the segmenter computes them, at the scene's camera model, and they are scored.
     """
     scene = build_scene(name, seed=seed, width=size[0], height=size[1])
+    return _segment_frames(scene, feature_frames(scene, frames), poses,
+                           lambda k: (k + 1) * 33_333_333, **params)
+
+
+def _segment_frames(scene, frames, poses, stamp_of, **params):
+    """(score_replay, segmenter) of OnlineSegmenter fed `frames` of `scene`; frame k stamped
+    stamp_of(k); poses: computed at the scene's camera model and scored."""
     if poses:
         params.setdefault('camera_model', scene.camera.model)
     seg = OnlineSegmenter(background='off', compute_poses=poses, **params)
     out = []
-    for k, (ids, u, v, sigma, labels) in enumerate(feature_frames(scene, frames)):
-        stamp = (k + 1) * 33_333_333
+    for k, (ids, u, v, sigma, labels) in enumerate(frames):
+        stamp = stamp_of(k)
         res = seg.process(ids, u, v, sigma, stamp=stamp)
         if res is not None:
             truth = dict(zip(ids.tolist(), labels.tolist()))
@@ -159,19 +166,8 @@ def replay_images(name, seed, frames=90, poses=False, **params):
     line (the pipeline of `ms-replay` on an image bag, without DDS), truth from the id mask;
     poses: computed at the scene's camera model, 30 Hz stamps, and scored."""
     scene = build_scene(name, seed=seed)
-    if poses:
-        params.setdefault('camera_model', scene.camera.model)
-    seg = OnlineSegmenter(background='off', compute_poses=poses, **params)
-    out = []
-    for k, (ids, u, v, sigma, labels) in enumerate(klt_frames(scene, frames)):
-        stamp = (k + 1) * 33_333_333 if poses else k + 1
-        res = seg.process(ids, u, v, sigma, stamp=stamp)
-        if res is not None:
-            truth = dict(zip(ids.tolist(), labels.tolist()))
-            est = dict(zip(res.object_ids.tolist(), res.rotations)) if poses else {}
-            out.append(ReplayFrame(stamp, res.labels, np.array([truth[i] for i in res.ids.tolist()]),
-                                   est, scene.poses(k)[0] if poses else None))
-    return score_replay(out), seg
+    return _segment_frames(scene, klt_frames(scene, frames), poses,
+                           (lambda k: (k + 1) * 33_333_333) if poses else (lambda k: k + 1), **params)
 
 
 def test_objects_apart_are_not_merged_on_a_short_common_history(monkeypatch):

@@ -138,14 +138,17 @@ class RobustSIMSegmenter:
             self._single_object(Wf, np.ones_like(obs2), usable)
             return self
         if self.outlier_factor is not None:
-            flagged = subspace.flag_outliers(Wf, labels, k, self._dim(Wf), self.outlier_factor, obs2,
-                                             D=self._distances(Wf, labels, k, self._dim(Wf), obs2))
-            if (flagged < 0).any():
+            labels = subspace.flag_outliers(Wf, labels, k, self._dim(Wf), self.outlier_factor, obs2,
+                                            D=self._distances(Wf, labels, k, self._dim(Wf), obs2),
+                                            fits=self._fits.setdefault(id(Wf), (Wf, {}))[1])
+            if (labels < 0).any():
                 # The outliers bent the subspaces the clustering saw; the rest go to the
                 # nearest subspace fitted without them.
-                labels = self._reassign_inliers(Wf, flagged, k, obs2)
-            else:
-                labels = flagged
+                for _ in range(3):
+                    new = self._reassign(Wf, labels, k, obs2)
+                    if np.array_equal(new, labels):
+                        break
+                    labels = new
         self._store(usable, labels, k, r, A, V, Wf)
         return self
 
@@ -209,25 +212,13 @@ class RobustSIMSegmenter:
         return labels, k, r, A, V, Wf, score
 
     def _reassign(self, W, labels, k, obs2):
-        """Every trajectory moved to the object subspace nearest on its observed entries."""
+        """Every trajectory but the outliers (-1, kept) moved to the object subspace nearest on
+        its observed entries; labels unchanged if a group would become too small."""
         D = self._distances(W, labels, k, self._dim(W), obs2)
         if not np.isfinite(D).all():
             return labels
-        new = D.argmin(axis=0)
-        return new if np.bincount(new, minlength=k).min() >= self._dim(W) + 2 else labels
-
-    def _reassign_inliers(self, W, labels, k, obs2, n_iter=3):
-        """Labels (-1 kept) with every other trajectory moved to its nearest inlier subspace."""
-        inlier = labels >= 0
-        for _ in range(n_iter):
-            D = self._distances(W, labels, k, self._dim(W), obs2)
-            if not np.isfinite(D[:, inlier]).all():
-                break
-            new = np.where(inlier, D.argmin(axis=0), -1)
-            if np.bincount(new[inlier], minlength=k).min() < self._dim(W) + 2 or np.array_equal(new, labels):
-                break
-            labels = new
-        return labels
+        new = np.where(labels >= 0, D.argmin(axis=0), -1)
+        return new if np.bincount(new[new >= 0], minlength=k).min() >= self._dim(W) + 2 else labels
 
     def _complete_per_object(self, W, obs2, labels, k, Wf):
         """W completed column block by block: each group with its own rank-(d+1) model."""

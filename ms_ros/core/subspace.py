@@ -149,14 +149,15 @@ def subspace_silhouette(D, labels):
     return float(np.mean((b - a) / denom))
 
 
-def subspace_leverage(W, members, d):
+def subspace_leverage(W, members, d, fits=None):
     """(n_members,) leverage of each member column in its group's best affine d-subspace.
 
     h_i = sum_k t_ik^2 / sum_i' t_i'k^2 with t the member's coordinates along the subspace's
     principal directions: the share of each direction's energy a member carries (mean d / n).
+    fits: as for affine_subspace_distances (the group's fit to W itself, tag 'observed').
     """
-    C = W[:, members] - W[:, members].mean(axis=1, keepdims=True)
-    T = top_eigenvectors(C @ C.T, d).T @ C
+    mean, U = _group_fit(W, members, d, {} if fits is None else fits, 'observed')
+    T = U.T @ (W[:, members] - mean[:, None])
     return ((T ** 2) / np.maximum((T ** 2).sum(axis=1, keepdims=True), np.finfo(float).tiny)).sum(axis=0)
 
 
@@ -169,20 +170,21 @@ def residual_outliers(D, factor):
 
 
 def flag_outliers(W, labels, k, d, factor, observed=None, n_iter=2, trim=0.2, D=None,
-                  max_leverage=None):
+                  max_leverage=MAX_LEVERAGE, fits=None):
     """Labels with gross outliers set to -1, refitting the subspaces without them each round.
 
     A trajectory far from every object subspace (a tracking failure) would otherwise pull the
     least-squares subspace of its group towards itself and hide. D: the distances of `labels`
     when the caller has them already (affine_subspace_distances(W, labels, k, d, observed)).
-    max_leverage: members above it start flagged too (None: MAX_LEVERAGE).
+    max_leverage: members above it start flagged too. fits: the caller's cache of group fits
+    (affine_subspace_distances).
     """
-    if max_leverage is None:
-        max_leverage = MAX_LEVERAGE
+    if fits is None:
+        fits = {}
     # Start from trimmed fits: each group refitted without its worst-fitting fifth, which
     # removes the pull of any gross outlier while barely moving a clean group's subspace.
     if D is None:
-        D = affine_subspace_distances(W, labels, k, d, observed)
+        D = affine_subspace_distances(W, labels, k, d, observed, fits=fits)
     D_labels = D
     own = D[np.maximum(labels, 0), np.arange(labels.size)]
     flagged = np.zeros(labels.size, dtype=bool)
@@ -192,11 +194,11 @@ def flag_outliers(W, labels, k, d, factor, observed=None, n_iter=2, trim=0.2, D=
             flagged |= members & (own > np.quantile(own[members], 1.0 - trim))
             # A junk trajectory of large norm can take a direction of its group's subspace
             # for itself and fit it best of all; its leverage gives it away.
-            flagged[members] |= subspace_leverage(W, members, d) > max_leverage
+            flagged[members] |= subspace_leverage(W, members, d, fits) > max_leverage
     for _ in range(n_iter):
         # Nothing flagged (the usual second round): the fit of `labels` itself, known already.
         D = D_labels if not flagged.any() else affine_subspace_distances(
-            W, np.where(flagged, -1, labels), k, d, observed)
+            W, np.where(flagged, -1, labels), k, d, observed, fits=fits)
         if not np.isfinite(D).any(axis=0).all():
             break
         new = residual_outliers(D, factor)
