@@ -222,5 +222,19 @@ def test_a_leaving_box_does_not_take_the_jumps_of_fits_weaker_than_its_kept_shap
         return {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}[2]
     assert leaving_median() <= 2.0
     monkeypatch.setattr(OnlineSegmenter, '_asks_jump',
-                        lambda self, obj, span, weaker: self._hiding(obj) and span <= 10)
+                        lambda self, obj, span, weaker, model=None: self._hiding(obj) and span <= 10)
     assert leaving_median() > 3.0
+
+
+def test_a_hiding_box_does_not_take_the_jump_of_a_fit_shorter_than_its_shapes(monkeypatch):
+    # Occlusion feature tracks, seed 3: as the near box covers the far one, the fit of the far
+    # box's 33 tracks left over 37 frames (its shape came from 58) turned it 8.9 deg in a frame
+    # where it turns 0.3, and the 30-frame error stayed near 8 deg for the next ten frames
+    # (_asks_jump). Measured: median 2.5 deg; 5.2 when only short and weaker fits were checked.
+    def far_median():
+        scores, _ = replay('occlusion', 3, frames=90, size=(640, 480), poses=True)
+        return {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}[0]
+    assert far_median() <= 3.0
+    monkeypatch.setattr(OnlineSegmenter, '_asks_jump',
+                        lambda self, obj, span, weaker, model=None: self._hiding(obj) and (span <= 10 or weaker))
+    assert far_median() > 4.0

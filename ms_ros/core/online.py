@@ -1502,17 +1502,21 @@ class OnlineSegmenter:
         self._jump_held[obj] = held + 1 if jumps else 0
         return jumps
 
-    def _asks_jump(self, obj, span, weaker):
+    def _asks_jump(self, obj, span, weaker, model=None):
         """Whether a fit of obj over `span` frames is checked for a jump (_jumps): obj is hiding,
-        and the fit is short (_JUMP_SPAN) or was judged weaker than obj's cached shape
-        (_weaker_than) and stands only because that shape no longer poses the frame.
+        and the fit is short (_JUMP_SPAN), or was judged weaker than obj's cached shape `model`
+        (_weaker_than) and stands only because that shape no longer poses the frame, or spans
+        fewer frames than the fit that shape came from.
 
         Enter-leave feature tracks, seed 27: the leaving box's shape failed to pose 15 of its
         last 17 frames, and fits of its last 42 -> 6 tracks over 37-51 frames took their turn,
         each step 9-11 deg where it turns 0.3 (median 21.7 deg; 11.6 held). Images, seed 26:
-        4.3 -> 0.8 deg.
+        4.3 -> 0.8 deg. Occlusion feature tracks, seed 3: a fit of the far box's 33 tracks left
+        over 37 frames, not weaker than its shape from 58, turned it 8.9 deg in a frame where it
+        turns 0.3 (median 5.2 -> 2.5 deg held).
         """
-        return self._hiding(obj) and (span <= _JUMP_SPAN or weaker)
+        return self._hiding(obj) and (span <= _JUMP_SPAN or weaker
+                                      or (model is not None and span < model.span))
 
     def _hiding(self, obj):
         """Whether obj has lost a share _HIDING of the most features it had in view over the last F frames."""
@@ -1707,7 +1711,7 @@ class OnlineSegmenter:
             if (R_w is not None and motion is not None and motion.degenerate == 'planar'
                     and self._holds_plane_branch(int(obj), win_stamps, R_w, anchor)):
                 R_w, unknown = None, True
-            if (R_w is not None and self._asks_jump(int(obj), win_stamps.size, weaker)
+            if (R_w is not None and self._asks_jump(int(obj), win_stamps.size, weaker, model)
                     and self._jumps(int(obj), win_stamps, R_w, anchor)):
                 R_w, unknown = None, True
                 if weaker:
