@@ -44,6 +44,7 @@ segmentation_node:
     compute_poses: true
     pose_history: 90                     # frames of tracks the poses may be fitted over
     pose_accel_std: 0.0                  # rad/s^2 the pose filter allows (try 0.5 for slow bodies that hide), 0 = off
+    hiding_accel_std: 1.0                # rad/s^2 the same filter for hiding objects only (behind another, leaving), 0 = off
     camera_model: weak-perspective   # or orthographic (affine), or perspective for close-ups (labels checked on epipolar geometry)
     epipolar_check: auto                 # auto (with perspective only) | on | off
     background_fit: process

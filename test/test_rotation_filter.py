@@ -93,10 +93,32 @@ def test_chains_publish_the_filtered_rotations_and_prune_forgets_their_state():
 
 def test_the_segmenter_refuses_a_negative_acceleration_std():
     from ms_ros.core.online import OnlineSegmenter
+    from ms_ros.core.online import HIDING_ACCEL_STD
     with pytest.raises(ValueError, match='pose_accel_std must be >= 0'):
         OnlineSegmenter(pose_accel_std=-1.0)
-    assert OnlineSegmenter().pose_chains.smoother is None              # off by default
-    assert OnlineSegmenter(pose_accel_std=1.0).pose_chains.smoother.accel_std == 1.0
+    with pytest.raises(ValueError, match='hiding_accel_std must be >= 0'):
+        OnlineSegmenter(hiding_accel_std=-1.0)
+    # By default the filter serves hiding objects only; pose_accel_std puts every object through it.
+    default = OnlineSegmenter()
+    assert default.pose_chains.smoother.accel_std == HIDING_ACCEL_STD and not default._smooth_all
+    assert OnlineSegmenter(hiding_accel_std=0.0).pose_chains.smoother is None
+    every = OnlineSegmenter(pose_accel_std=2.0)
+    assert every.pose_chains.smoother.accel_std == 2.0 and every._smooth_all
+
+
+def test_a_rotation_recorded_unsmoothed_is_published_as_measured_and_still_feeds_the_filter():
+    n = 12
+    R_true = turning(n, seed=6)
+    noise = Rotation.from_rotvec(np.deg2rad(2.0) * np.random.default_rng(0).normal(size=(n, 3))).as_matrix()
+    measured = noise @ R_true
+    info = np.eye(3) / np.deg2rad(2.0) ** 2
+    chains = RotationChains(history=30, smoother=RotationFilter(accel_std=0.1))
+    out = [chains.record(1, (f + 1) * FRAME_NS, measured[f], info, smooth=False) for f in range(n)]
+    assert np.allclose(np.stack(out), measured)                       # published as measured
+    # ... and the filter has followed them: its prediction of the next frame is the smoothed one.
+    predicted = chains.smoother.predict(1, (n + 1) * FRAME_NS)
+    assert errors_deg(predicted[None], turning(n + 1, seed=6)[-1:])[0] < 2.0
+    assert chains.record(1, (n + 2) * FRAME_NS, measured[-1], info, smooth=True) is not None
 
 
 def test_a_lasting_turn_the_motion_model_did_not_predict_is_taken_after_three_outliers_in_a_row():
@@ -119,16 +141,21 @@ def test_the_node_parameter_and_the_config_files_reach_the_filter():
     import yaml
 
     from ms_ros.nodes.segmentation_node import PARAMS, make_online_segmenter
+    from ms_ros.core.online import HIDING_ACCEL_STD
     values = {p.name: p.default for p in PARAMS}
-    assert values['pose_accel_std'] == 0.0 and make_online_segmenter(values).pose_chains.smoother is None
+    assert values['pose_accel_std'] == 0.0 and values['hiding_accel_std'] == HIDING_ACCEL_STD
+    seg = make_online_segmenter(values)
+    assert seg.pose_chains.smoother.accel_std == HIDING_ACCEL_STD and not seg._smooth_all
+    values['hiding_accel_std'] = 0.0
+    assert make_online_segmenter(values).pose_chains.smoother is None
     values['pose_accel_std'] = 2.5
     assert make_online_segmenter(values).pose_chains.smoother.accel_std == 2.5
     root = pathlib.Path(__file__).resolve().parents[1] / 'config'
     for name in ('segmentation_node.yaml', 'pipeline.yaml'):
         text = yaml.safe_load((root / name).read_text())
-        found = [v['ros__parameters']['pose_accel_std'] for v in text.values()
-                 if 'pose_accel_std' in v.get('ros__parameters', {})]
-        assert found == [0.0], (name, found)
+        for key, default in (('pose_accel_std', 0.0), ('hiding_accel_std', HIDING_ACCEL_STD)):
+            found = [v['ros__parameters'][key] for v in text.values() if key in v.get('ros__parameters', {})]
+            assert found == [default], (name, key, found)
 
 
 def test_a_frame_without_a_measurement_turns_on_at_the_filtered_rate():

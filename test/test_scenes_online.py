@@ -230,11 +230,23 @@ def test_a_hiding_box_does_not_take_the_jump_of_a_fit_shorter_than_its_shapes(mo
     # Occlusion feature tracks, seed 3: as the near box covers the far one, the fit of the far
     # box's 33 tracks left over 37 frames (its shape came from 58) turned it 8.9 deg in a frame
     # where it turns 0.3, and the 30-frame error stayed near 8 deg for the next ten frames
-    # (_asks_jump). Measured: median 2.5 deg; 5.2 when only short and weaker fits were checked.
+    # (_asks_jump). Measured without the pose filter (which also carries it, to 1.2 deg): median
+    # 2.5 deg; 5.2 when only short and weaker fits were checked.
     def far_median():
-        scores, _ = replay('occlusion', 3, frames=90, size=(640, 480), poses=True)
+        scores, _ = replay('occlusion', 3, frames=90, size=(640, 480), poses=True, hiding_accel_std=0.0)
         return {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}[0]
     assert far_median() <= 3.0
     monkeypatch.setattr(OnlineSegmenter, '_asks_jump',
                         lambda self, obj, span, weaker, model=None: self._hiding(obj) and (span <= 10 or weaker))
     assert far_median() > 4.0
+
+
+def test_a_hiding_box_is_posed_through_the_pose_filter():
+    # Occlusion feature tracks, seed 18: while the near box covers the far one, the fits of its
+    # few tracks left misled its pose frame to frame; the pose filter, published for hiding
+    # objects only (hiding_accel_std), carries it. Measured: median 2.5 deg; 5.3 without.
+    def far_median(**params):
+        scores, _ = replay('occlusion', 18, frames=90, size=(640, 480), poses=True, **params)
+        return {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}[0]
+    assert far_median() <= 3.0
+    assert far_median(hiding_accel_std=0.0) > 4.0

@@ -49,6 +49,9 @@ _JUMP_RATE_FRAMES = 5
 _JUMP_SPAN = 10
 # Frames the first labels wait at most for fits that agree on the object count.
 _FIRST_MODEL_WAIT = 4
+# Angular acceleration std (rad/s^2) of the pose filter published for hiding objects only
+# (OnlineSegmenter hiding_accel_std; see there).
+HIDING_ACCEL_STD = 1.0
 # Below this many members an object's subspace (mean + 3 directions) is not determined.
 _MIN_MEMBERS = 5
 # Fewest frames over which a new object and a hidden one are compared (_shares_motion).
@@ -472,7 +475,8 @@ class OnlineSegmenter:
                  camera_model='weak-perspective', warm_start=True, order_gain=3.0,
                  order_persistence=5, order_min_fraction=0.03, order_silhouette_drop=0.25,
                  order_coherence=2.0, order_noise_floor=0.3, order_split_ratio=3.0, order_split_gate=3.0,
-                 pose_history=90, pose_accel_std=0.0, epipolar_check=None, first_model_fits=2):
+                 pose_history=90, pose_accel_std=0.0, hiding_accel_std=HIDING_ACCEL_STD, epipolar_check=None,
+                 first_model_fits=2):
         if int(min_frames) < 2 or int(min_frames) > int(F):
             raise ValueError(f'min_frames must lie in [2, F={F}], got {min_frames}')
         if int(min_track_frames) < 2 or int(min_track_frames) > int(F):
@@ -535,9 +539,20 @@ class OnlineSegmenter:
         # fit carries no per-axis information (README, poses).
         if not float(pose_accel_std) >= 0:
             raise ValueError(f'pose_accel_std must be >= 0 (0 = off), got {pose_accel_std}')
+        if not float(hiding_accel_std) >= 0:
+            raise ValueError(f'hiding_accel_std must be >= 0 (0 = off), got {hiding_accel_std}')
+        # hiding_accel_std > 0 (and pose_accel_std 0): the same filter, published only for an
+        # object that is hiding (_hiding): one seen in part, whose few tracks left mislead
+        # its fits frame to frame, while the filter's lag stays off the agile bodies in view
+        # (it takes in their measured rotations all the same, to know their motion when they
+        # hide). On by default at 1.0: offline, 22 seeds, image pipeline 153 -> 157 of 176
+        # (occlusion 6, 8, 20 and enter-leave 8's leaving box 8.7 -> 2.7 deg pass, none
+        # fails), feature tracks 165 -> 164 (occlusion 2's far box 2.0 -> 3.2 deg fails;
+        # 18's 5.3 -> 2.5).
+        self._smooth_all = float(pose_accel_std) > 0
+        accel = float(pose_accel_std) if self._smooth_all else float(hiding_accel_std)
         self.pose_chains = RotationChains(
-            history=self.F,
-            smoother=RotationFilter(accel_std=pose_accel_std) if float(pose_accel_std) > 0 else None)
+            history=self.F, smoother=RotationFilter(accel_std=accel) if accel > 0 else None)
         # Per-frame poses from each object's cached shape (pose_tracking.newest_pose). The window
         # factorization of an object runs when its model is pose_refit_every frames old (one such
         # object per frame, the oldest first: objects take turns), or has lost its features or
@@ -1382,7 +1397,11 @@ class OnlineSegmenter:
         """Publish the rotation newest_pose found from model (inc), with its information."""
         info = (model_information(model, inc[0], check.ids[in_obj], inc[2], self._pose_camera)
                 if self.pose_chains.smoother is not None else None)
-        return self.pose_chains.record(obj, stamp, inc[0], info)
+        return self.pose_chains.record(obj, stamp, inc[0], info, smooth=self._smooths(obj))
+
+    def _smooths(self, obj):
+        """Whether obj's published rotation is the pose filter's (pose_accel_std, hiding_accel_std)."""
+        return self._smooth_all or self._hiding(obj)
 
     def _extend_model(self, obj, model, check, in_obj, inc):
         """Record this frame's pose (inc, newest_pose's) in a kept model, adjust the frames it
@@ -1719,7 +1738,8 @@ class OnlineSegmenter:
                     self._pose_models[int(obj)] = model
             info = (window_information(motion, self._pose_camera, sigma)
                     if R_w is not None and self.pose_chains.smoother is not None else None)
-            rotations[k] = self.pose_chains.update(int(obj), win_stamps, R_w, anchor, info, extrapolate=unknown)
+            rotations[k] = self.pose_chains.update(int(obj), win_stamps, R_w, anchor, info, extrapolate=unknown,
+                                                   smooth=self._smooths(int(obj)))
             if R_w is not None:
                 model = shape_model(member_ids, motion, rotations[k],
                                     self.pose_chains.last_window, sigma)

@@ -231,7 +231,7 @@ class RotationChains:
                                   np.asarray(R_w, float), anchor)
         return None if aligned is None else aligned[0] / aligned[3]
 
-    def update(self, obj, stamps, R_w, anchor=None, information=None, extrapolate=False):
+    def update(self, obj, stamps, R_w, anchor=None, information=None, extrapolate=False, smooth=True):
         """Rotation of obj at stamps[-1] in the object's chained gauge; R_w None = undetermined.
 
         An undetermined window (a translating object, a line) holds the last published rotation:
@@ -239,7 +239,8 @@ class RotationChains:
         extrapolate (a frame that says nothing of the rotation: too few tracks, a fit set
         aside) it turns on at its recent rate instead (_extrapolated).
         information: of the newest frame's rotation R_w[-1] in camera axes, for the smoother
-        (rotation_information; under the depth mirror it reads D I D).
+        (rotation_information; under the depth mirror it reads D I D). smooth: publish the
+        smoother's rotation (else the measured one; the smoother still takes it in).
         """
         obj = int(obj)
         stamps = np.asarray(stamps, np.int64)
@@ -247,7 +248,7 @@ class RotationChains:
         newest = int(stamps[-1])
         self.last_window = None
         if R_w is None:
-            predicted = self._extrapolated(obj, chain, newest) if extrapolate else None
+            predicted = self._extrapolated(obj, chain, newest, smooth) if extrapolate else None
             if predicted is not None:
                 return self._store(chain, newest, predicted)
             R = next(reversed(chain.values())) if chain else np.eye(3)
@@ -256,12 +257,12 @@ class RotationChains:
             self.last_window = (newest_R, mirror)
             if mirror and information is not None:
                 information = _MIRROR @ information @ _MIRROR
-        return self.record(obj, newest, R, information if R_w is not None else None)
+        return self.record(obj, newest, R, information if R_w is not None else None, smooth)
 
-    def _extrapolated(self, obj, chain, stamp):
-        """obj's rotation at stamp turned on at its rate: the smoother's, or the mean turn a
-        frame over the last EXTRAPOLATION_FRAMES published; None without enough of them."""
-        if self.smoother is not None:
+    def _extrapolated(self, obj, chain, stamp, smooth=True):
+        """obj's rotation at stamp turned on at its rate: the smoother's (smooth), or the mean
+        turn a frame over the last EXTRAPOLATION_FRAMES published; None without enough of them."""
+        if self.smoother is not None and smooth:
             return self.smoother.predict(obj, stamp)
         step = self.mean_turn(obj, EXTRAPOLATION_FRAMES)
         if step is None:
@@ -296,12 +297,14 @@ class RotationChains:
         R = self._chained(chain, np.asarray(stamps, np.int64), np.asarray(R_w, float), anchor)[0]
         return float(np.degrees(Rotation.from_matrix(R @ next(reversed(chain.values())).T).magnitude()))
 
-    def record(self, obj, stamp, R, information=None):
+    def record(self, obj, stamp, R, information=None, smooth=True):
         """Publish R for obj at stamp (already in the chain's gauge), through the smoother if
         there is one (information: of R in camera axes, None = its default); returns what was
-        published."""
+        published. smooth False: R as measured, which the smoother takes in all the same (so
+        that it knows the motion when it is next asked)."""
         if self.smoother is not None:
-            R = self.smoother.step(obj, stamp, R, information)
+            filtered = self.smoother.step(obj, stamp, R, information)
+            R = filtered if smooth else R
         return self._store(self._chains.setdefault(int(obj), {}), stamp, R)
 
     def _store(self, chain, stamp, R):

@@ -22,7 +22,7 @@ from msg_conversions.errors import ConversionError
 from msg_conversions.markers import object_colour_bgr8, objects_to_markers
 from msg_conversions.poses import poses_to_msg
 from msg_conversions.stamps import make_header, stamp_to_ns
-from ms_ros.core.online import OnlineSegmenter
+from ms_ros.core.online import HIDING_ACCEL_STD, OnlineSegmenter
 import ms_ros.core.shape_motion  # noqa: F401  (imported now, not while the first frames queue up)
 from ms_ros.core.registry import METHODS, segmenter_class
 from ms_ros.nodes.common import (
@@ -103,6 +103,9 @@ PARAMS = (
     Param('pose_accel_std', 0.0, 'rad/s^2: angular acceleration the pose filter allows (each rotation is '
           'weighed by what its frame tells about each axis against the motion so far), 0 = off',
           range=(0.0, 1000.0)),
+    Param('hiding_accel_std', HIDING_ACCEL_STD, 'rad/s^2: the same pose filter for objects that are hiding only '
+          '(most of their features gone from view: behind another, leaving the image), 0 = off; '
+          'pose_accel_std > 0 filters every object', range=(0.0, 1000.0)),
     Param('camera_model', 'weak-perspective', 'camera model: orthographic or weak-perspective (affine), or '
           'perspective (close-ups: 4-D subspaces per object, poses as weak perspective)',
           choices=('orthographic', 'weak-perspective', 'perspective')),
@@ -119,7 +122,7 @@ PARAMS = (
 _SEGMENTER_KEYS = ('method', 'segmenter_params', 'window_frames', 'run_every', 'min_frames', 'first_model_fits',
                    'min_track_frames',
                    'coverage', 'n_objects', 'min_assign_frames', 'assign_threshold', 'spatial_neighbours',
-                   'young_confidence', 'reacquire_radius', 'reacquire_frames', 'reacquire_confidence', 'pose_history', 'pose_accel_std', 'min_overlap', 'id_memory', 'compute_poses', 'camera_model', 'epipolar_check', 'background_fit',
+                   'young_confidence', 'reacquire_radius', 'reacquire_frames', 'reacquire_confidence', 'pose_history', 'pose_accel_std', 'hiding_accel_std', 'min_overlap', 'id_memory', 'compute_poses', 'camera_model', 'epipolar_check', 'background_fit',
                    'order_gain', 'order_persistence', 'order_noise_floor', 'order_coherence',
                    'order_split_ratio', 'order_split_gate')
 
@@ -137,7 +140,7 @@ def make_online_segmenter(values):
         young_confidence=values['young_confidence'], reacquire_radius=values['reacquire_radius'],
         reacquire_frames=values['reacquire_frames'],
         reacquire_confidence=values['reacquire_confidence'], pose_history=values['pose_history'],
-        pose_accel_std=values['pose_accel_std'],
+        pose_accel_std=values['pose_accel_std'], hiding_accel_std=values['hiding_accel_std'],
         min_overlap=values['min_overlap'], id_memory=values['id_memory'],
         order_gain=values['order_gain'], order_persistence=values['order_persistence'],
         order_noise_floor=values['order_noise_floor'], order_coherence=values['order_coherence'],
