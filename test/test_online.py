@@ -253,7 +253,8 @@ def test_chained_poses_meet_the_relative_rotation_error_over_the_window():
     # Each sliding window's own gauge (rotations relative to its start) would fail the same
     # score. (Over the whole pose history, 90 frames of this 100, most fits start at frame 0.)
     unchained = OnlineSegmenter(segmenter_factory=oracle_factory(scene), min_frames=10, pose_history=0)
-    unchained.pose_chains.update = lambda obj, stamps, R_w, anchor=None, information=None, extrapolate=False: (
+    unchained.pose_chains.update = (
+        lambda obj, stamps, R_w, anchor=None, information=None, extrapolate=False, smooth=True:
         np.eye(3) if R_w is None else R_w[-1])
     bad = pose_error_summary(pose_frames(run(unchained, scene)[0], scene), lag=30)
     assert bad['median'] > 10, bad['median']
