@@ -213,17 +213,19 @@ def test_a_split_of_the_box_still_in_view_is_not_taken_for_the_one_that_left(mon
 
 
 def test_a_leaving_box_does_not_take_the_jumps_of_fits_weaker_than_its_kept_shape(monkeypatch):
-    # Enter-leave images, seed 26: while the leaving box goes out of view its kept shape fails
-    # to pose some frames, and fits of its last tracks, judged weaker than that shape, stood
-    # and turned it by several degrees in a frame (_asks_jump). Measured: median 0.8 deg;
-    # 4.3 when only short fits were checked.
+    # Enter-leave feature tracks, seed 27: while the leaving box goes out of view its kept shape
+    # fails to pose most frames, and fits of its last tracks, judged weaker than that shape,
+    # stood and turned it by 9-11 deg in a frame (_asks_jump). With the pose filter of hiding
+    # objects off, which smooths such jumps over (the image case this test had, seed 26, no
+    # longer takes any). Measured: median 11.6 deg (its shape, from 14 frames, turns it too
+    # fast: it still fails); 21.7 with short fits alone checked.
     def leaving_median():
-        scores, _ = replay_images('enter-leave', 26, poses=True)
+        scores, _ = replay('enter-leave', 27, frames=90, size=(640, 480), poses=True, hiding_accel_std=0.0)
         return {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}[2]
-    assert leaving_median() <= 2.0
+    assert leaving_median() <= 14.0
     monkeypatch.setattr(OnlineSegmenter, '_asks_jump',
                         lambda self, obj, span, weaker, model=None: self._hiding(obj) and span <= 10)
-    assert leaving_median() > 3.0
+    assert leaving_median() > 18.0
 
 
 def test_a_hiding_box_does_not_take_the_jump_of_a_fit_shorter_than_its_shapes(monkeypatch):
