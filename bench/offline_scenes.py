@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/offline_scenes.py [--seeds 1 2 3 4 5 6 7 8 9 11] [--scenes NAME ...]
                                              [--images] [--param NAME=VALUE ...]
+                                             [--tracker NAME=VALUE ...]
 
 The acceptance run (bench/acceptance.py) replays bags in real time through the nodes, and its
 numbers move by a few runs out of 32 from one run to the next with the machine's load. This
@@ -30,15 +31,16 @@ TARGETS = {'misclassification': 0.03, 'switches_per_100': 1.0, 'pose_deg': 3.0}
 FRAME_NS = 33_333_333
 
 
-def run_scene(name, seed, frames=90, params=None, images=False):
+def run_scene(name, seed, frames=90, params=None, images=False, tracker=None):
     """Scores of one scene and seed (score_replay), with the camera model judged on; params:
-    OnlineSegmenter keyword arguments; images: through the KLT tracker."""
+    OnlineSegmenter keyword arguments; images: through the KLT tracker, made with the keyword
+    arguments `tracker`."""
     scene = build_scene(name, seed=seed)
     camera = {'pinhole': 'perspective'}.get(scene.camera.model, scene.camera.model)
     seg = OnlineSegmenter(background='off', camera_model=camera, **(params or {}))
     out = []
-    source = klt_frames if images else feature_frames
-    for k, (ids, u, v, sigma, labels) in enumerate(source(scene, frames)):
+    source = klt_frames(scene, frames, **(tracker or {})) if images else feature_frames(scene, frames)
+    for k, (ids, u, v, sigma, labels) in enumerate(source):
         res = seg.process(ids, u, v, sigma, stamp=(k + 1) * FRAME_NS)
         if res is None:
             continue
@@ -56,18 +58,25 @@ def main(argv=None):
     ap.add_argument('--images', action='store_true', help='render the frames and track them with KLT')
     ap.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
                     help='an OnlineSegmenter argument for an A/B run (VALUE read as YAML), repeatable')
+    ap.add_argument('--tracker', action='append', default=[], metavar='NAME=VALUE',
+                    help='a KLTTracker argument for an A/B run of --images, repeatable')
     args = ap.parse_args(argv)
-    params = {}
-    for item in args.param:
-        key, sep, value = item.partition('=')
-        if not sep:
-            ap.error(f'--param wants NAME=VALUE, got {item!r}')
-        params[key] = yaml.safe_load(value)
+
+    def keywords(items, option):
+        out = {}
+        for item in items:
+            key, sep, value = item.partition('=')
+            if not sep:
+                ap.error(f'{option} wants NAME=VALUE, got {item!r}')
+            out[key] = yaml.safe_load(value)
+        return out
+    params = keywords(args.param, '--param')
+    tracker = keywords(args.tracker, '--tracker')
     threadpoolctl.threadpool_limits(1)
     rows = []
     for name in args.scenes:
         for seed in args.seeds:
-            s, camera = run_scene(name, seed, params=params, images=args.images)
+            s, camera = run_scene(name, seed, params=params, images=args.images, tracker=tracker)
             per_object = [o['median'] for o in s['pose_error_deg']['per_object']]
             pose = max(per_object) if per_object else None
             row = {'scene': name, 'seed': seed, 'camera': camera, 'misclassification': s['misclassification'],
@@ -85,8 +94,8 @@ def main(argv=None):
                   f'{"pass" if row["pass"] else "FAIL"}', flush=True)
     passed = sum(r['pass'] for r in rows)
     print(f'{passed}/{len(rows)} pass')
-    pathlib.Path(args.out).write_text(json.dumps({'targets': TARGETS, 'params': params, 'images': args.images,
-                                                  'rows': rows}, indent=1))
+    pathlib.Path(args.out).write_text(json.dumps({'targets': TARGETS, 'params': params, 'tracker': tracker,
+                                                  'images': args.images, 'rows': rows}, indent=1))
 
 
 if __name__ == '__main__':

@@ -30,3 +30,5 @@ tracker_node:
     affine_ncc: 0.85                      # correlation an alignment needs to move the track
     affine_max_shift: 1.0                 # px: largest move of an alignment from the LK position
     affine_every: 2                       # frames between alignments of one track (in turn)
+    affine_retire: 3.0                    # retire a track this many times less alike than its best alignment (0 = off)
+    affine_retire_after: 3                # failed alignments in a row before a track is retired

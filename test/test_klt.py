@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from msg_conversions.clouds import FEATURE_DTYPE
+from ms_ros.tracking import klt
 from ms_ros.tracking.klt import KLTTracker
 
 
@@ -297,3 +298,46 @@ def test_affine_alignment_to_the_first_appearance_removes_drift():
     aligned = _turning_texture_drift()
     assert plain > 0.3, plain          # measured 0.53 px: LK alone drifts on a turning surface
     assert aligned < 0.1, aligned      # measured 0.014 px
+
+
+def _strip_edge_drift(**tracker_args):
+    """Largest error (px), against the strip's motion, of the tracks that start on a textured
+    strip turning and sliding over a fainter static texture: the planar-linear rod's case,
+    where windows near the long edges take in the background and LK slides along the edge."""
+    background = _texture(7) * 0.5 + 60
+    strip_texture = _texture(8)
+    h, w = background.shape
+    on_strip = np.zeros((h, w), np.uint8)
+    on_strip[105:135, 40:280] = 1
+    tracker = KLTTracker(max_features=300, **tracker_args)
+    first, worst = {}, 0.0
+    retired = 0
+    for k in range(40):
+        M = cv2.getRotationMatrix2D((160.0, 120.0), np.degrees(0.004 * k), 1.0)
+        M[:, 2] += (0.6 * k, 0.25 * k)
+        inside = cv2.warpAffine(on_strip, M, (w, h), flags=cv2.INTER_NEAREST).astype(bool)
+        image = np.where(inside, cv2.warpAffine(strip_texture, M, (w, h)), background).astype(np.uint8)
+        feats = tracker.step(image)
+        retired += tracker.n_retired_
+        src = np.column_stack([feats['u'], feats['v'], np.ones(feats.size)]) @ cv2.invertAffineTransform(M).T
+        for i, s in zip(feats['id'].tolist(), src):
+            s0 = first.setdefault(i, s)
+            if 106 <= s0[1] <= 134 and 41 <= s0[0] <= 279:
+                worst = max(worst, float(np.linalg.norm(s - s0)))
+    return worst, retired
+
+
+def test_tracks_that_no_affine_warp_explains_are_retired_before_they_slide_along_an_edge():
+    plain, none = _strip_edge_drift(affine_retire=0.0)
+    kept, retired = _strip_edge_drift()
+    assert none == 0 and retired > 0
+    assert plain > 2.0, plain          # measured 2.27 px
+    assert kept < 1.5, kept            # measured 1.03 px
+
+
+def test_spots_on_a_flat_ground_are_spared_by_the_affine_retirement():
+    rng = np.random.default_rng(3)
+    spot = np.exp(-0.5 * (np.arange(15) - 7.0) ** 2 / 1.4 ** 2)
+    spots = 18.0 + 150.0 * np.outer(spot, spot).ravel() + rng.normal(0, 2, (4, 225))
+    textured = rng.normal(100, 30, (4, 225))
+    assert np.all(klt._isolated_spots(spots)) and not np.any(klt._isolated_spots(textured))

@@ -161,12 +161,13 @@ def test_a_leaving_box_posed_from_its_shape_turns_as_smoothly_as_it_did_in_view(
     assert leaving_median() > 4.0
 
 
-def replay_images(name, seed, frames=90, poses=False, **params):
+def replay_images(name, seed, frames=90, poses=False, tracker=None, **params):
     """score_replay of a scene's rendered images through the KLT tracker and OnlineSegmenter in
     line (the pipeline of `ms-replay` on an image bag, without DDS), truth from the id mask;
-    poses: computed at the scene's camera model, 30 Hz stamps, and scored."""
+    poses: computed at the scene's camera model, 30 Hz stamps, and scored; tracker: KLTTracker
+    keyword arguments."""
     scene = build_scene(name, seed=seed)
-    return _segment_frames(scene, klt_frames(scene, frames), poses,
+    return _segment_frames(scene, klt_frames(scene, frames, **(tracker or {})), poses,
                            (lambda k: (k + 1) * 33_333_333) if poses else (lambda k: k + 1), **params)
 
 
@@ -175,11 +176,13 @@ def test_objects_apart_are_not_merged_on_a_short_common_history(monkeypatch):
     # over their first 17 common frames their KLT tracks share one 3-D affine subspace within
     # 0.1-0.2 noise, and short windows find no gain in keeping them apart. They stay apart until
     # the pose history shows them one body over a window's span (_merge_unproven): measured
-    # 1.2 % wrong and no switch, 4.3 % and 2 switches when the fits had their way.
-    scores, _ = replay_images('enter-leave', 2)
+    # 1.2 % wrong and no switch, 4.3 % and 2 switches when the fits had their way. On the
+    # tracks of the tracker without its affine retirement (session 19's), which make the case.
+    tracks = {'affine_retire': 0.0}
+    scores, _ = replay_images('enter-leave', 2, tracker=tracks)
     assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.02, scores['misclassification']
     monkeypatch.setattr(OnlineSegmenter, '_merge_unproven', lambda self, *a: False)
-    scores, _ = replay_images('enter-leave', 2)
+    scores, _ = replay_images('enter-leave', 2, tracker=tracks)
     assert scores['id_switches'] >= 1 and scores['misclassification'] >= 0.03
 
 
@@ -204,11 +207,13 @@ def test_a_split_of_the_box_still_in_view_is_not_taken_for_the_one_that_left(mon
     # gains at the bar (3.0-3.2), and the split passed at once as the leaving box back (no
     # persistence asked of an object coming back). Its groups are made of old tracks; what
     # comes back is tracked anew (_returning). Measured 0.31 % and no switch; 2.37 % and 2
-    # switches before.
-    scores, _ = replay_images('enter-leave', 20)
+    # switches before. On the tracks of the tracker without its affine retirement (session
+    # 19's), where the staying box splits: with it, it does not (0.35 %, no switch).
+    tracks = {'affine_retire': 0.0}
+    scores, _ = replay_images('enter-leave', 20, tracker=tracks)
     assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.015, scores['misclassification']
     monkeypatch.setattr(OnlineSegmenter, '_returning', lambda self, feature_ids, labels: True)
-    scores, _ = replay_images('enter-leave', 20)
+    scores, _ = replay_images('enter-leave', 20, tracker=tracks)
     assert scores['id_switches'] >= 1
 
 

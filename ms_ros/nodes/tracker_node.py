@@ -70,11 +70,17 @@ PARAMS = (
     Param('affine_max_shift', 1.0, 'largest move (pixels) an affine alignment may make from the LK position',
           range=(0.0, 100.0)),
     Param('affine_every', 2, 'each track is aligned every this many frames (in turn, by id)', range=(1, 1000)),
+    Param('affine_retire', 3.0, 'retire a track whose affine alignment to its first appearance is this '
+          'many times less alike (1 - correlation) than its best: its patch straddles two surfaces '
+          '(0 = off)', range=(0.0, 1000.0)),
+    Param('affine_retire_after', 3, 'alignments in a row that must fail the affine_retire test before the '
+          'track is retired', range=(1, 1000)),
 )
 _KLT_PARAMS = ('max_features', 'min_features', 'quality_level', 'min_distance', 'block_size',
                'win_size', 'max_level', 'fb_threshold', 'sigma_floor', 'ncc_threshold', 'ncc_patch',
                'ncc_refresh', 'merge_distance', 'retry_win_size', 'affine_patch', 'affine_ncc',
-               'affine_max_shift', 'affine_every')
+               'affine_max_shift', 'affine_every', 'affine_retire',
+               'affine_retire_after')
 
 
 def _check_combination(values):

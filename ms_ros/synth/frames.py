@@ -20,9 +20,10 @@ def feature_frames(scene, frames):
         yield np.asarray(ids, np.int64), uv[:, 0], uv[:, 1], sigma, np.asarray(labels)
 
 
-def klt_frames(scene, frames):
-    """The KLT tracker's features on the rendered frames, truth from the id mask."""
-    tracker = KLTTracker()
+def klt_frames(scene, frames, **tracker_args):
+    """The KLT tracker's features on the rendered frames, truth from the id mask; tracker_args:
+    KLTTracker keyword arguments."""
+    tracker = KLTTracker(**tracker_args)
     for k in range(frames):
         image, mask = scene.render(k)
         f = tracker.step(to_gray8(image, scene.encoding))

@@ -7,6 +7,24 @@ from ms_ros.tracking import affine_refine
 
 # Ids are uint32 on the wire; a tracker would need 4e9 new features to wrap.
 _MAX_ID = np.iinfo(np.uint32).max
+# Dissimilarity 1 - ncc that noise alone leaves on a well-contrasted patch: the least baseline
+# of the retirement test (affine_retire), so that a near-perfect first alignment does not make
+# every later one look bad.
+_DISSIMILARITY_FLOOR = 0.01
+_SPOT_SHARE = 0.95
+
+
+def _isolated_spots(templates):
+    """Whether each template (N, G) is a spot on a flat ground: its brightest (or darkest) quarter
+    of pixels holds over 95 % of its contrast energy about the median (0.98-0.99 on the
+    transparent scene's spots, 0.5-0.85 on textured faces). Such a patch has no second surface
+    to straddle, and the spot that passes over it for a while leaves its track right, so the
+    affine retirement test spares it."""
+    if templates.shape[0] == 0:
+        return np.zeros(0, bool)
+    energy = np.sort((templates - np.median(templates, axis=1, keepdims=True)) ** 2, axis=1)[:, ::-1]
+    quarter = max(1, energy.shape[1] // 4)
+    return energy[:, :quarter].sum(axis=1) > _SPOT_SHARE * np.maximum(energy.sum(axis=1), 1e-9)
 
 
 class KLTTracker:
@@ -39,6 +57,13 @@ class KLTTracker:
     under an affine warp (Shi & Tomasi 1994; affine_refine.py), which removes it;
     an alignment that fails (correlation below `affine_ncc`, or a shift beyond
     `affine_max_shift` px from LK's answer) keeps LK's position for that frame.
+    A track whose alignment's dissimilarity (1 - correlation) exceeds
+    `affine_retire` times its best so far (at least 0.01), `affine_retire_after`
+    alignments in a row, is retired (Shi & Tomasi's feature monitoring, on the
+    affine residual; isolated spots on a flat ground are spared): its patch
+    straddles two surfaces, mostly an object's edge against what lies behind,
+    and LK slides it along that edge (0.3-2 px over 60 frames on the thin rod of
+    planar-linear, where such tracks were 40 of 97 and turned it 4-5 deg short).
     """
 
     def __init__(self, max_features=300, min_features=None, quality_level=0.01,
@@ -47,7 +72,7 @@ class KLTTracker:
                  max_iterations=20, epsilon=0.03, border=2,
                  ncc_threshold=0.8, ncc_patch=11, ncc_refresh=10, merge_distance=0.0,
                  retry_win_size=7, affine_patch=15, affine_ncc=0.85, affine_iterations=2,
-                 affine_max_shift=1.0, affine_every=2):
+                 affine_max_shift=1.0, affine_every=2, affine_retire=3.0, affine_retire_after=3):
         self.max_features = int(max_features)
         # Refill in small batches: a batch of a fifth of the features at once makes most tracks of
         # the window young together, and the segmenter's window (the span most tracks cover)
@@ -74,6 +99,8 @@ class KLTTracker:
         self.affine_iterations = int(affine_iterations)
         self.affine_max_shift = float(affine_max_shift)
         self.affine_every = int(affine_every)
+        self.affine_retire = float(affine_retire)
+        self.affine_retire_after = int(affine_retire_after)
         self._frame_count = 0
         self._next_id = 0
         self.reset()
@@ -89,9 +116,12 @@ class KLTTracker:
         self._age = np.empty(0, np.int64)
         self._tmpl = None  # (N, G) first appearances for the affine drift correction, lazily sized
         self._warp = np.empty((0, 2, 2))
+        self._best = np.empty(0)  # least dissimilarity 1 - ncc of each track's alignments so far
+        self._strikes = np.empty(0, np.int64)  # alignments in a row that failed the retirement test
         self.n_lost_ = 0
         self.n_dissimilar_ = 0
         self.n_merged_ = 0
+        self.n_retired_ = 0
         self.n_detected_ = 0
 
     @property
@@ -191,7 +221,7 @@ class KLTTracker:
         return (p1[ok], self._ids[ok], np.maximum(sigma, self.sigma_floor).astype(np.float32),
                 ref[ok], age[ok], np.flatnonzero(ok))
 
-    def _correct_drift(self, img, pts, ids, tmpl, warp, grid):
+    def _correct_drift(self, img, pts, ids, tmpl, warp, best, strikes, grid):
         """Tracks registered to their first appearance under an affine warp (affine_refine).
 
         img: the frame as float32. One track in `affine_every` is aligned per frame (by id, in
@@ -199,26 +229,46 @@ class KLTTracker:
         it as small at half the cost. A track whose alignment fails (affine_ncc,
         affine_max_shift) keeps the LK position and tries again from the same template; one
         whose warp has stretched far from a similarity of its start takes its current
-        appearance as the new template.
+        appearance as the new template. Returns (pts, tmpl, warp, best, strikes, keep), keep
+        False for the tracks to retire (affine_retire).
         """
         self._frame_count += 1
+        keep = np.ones(pts.shape[0], bool)
         turn = np.flatnonzero((ids.astype(np.int64) + self._frame_count) % max(self.affine_every, 1) == 0)
         if turn.size == 0:
-            return pts, tmpl, warp
+            return pts, tmpl, warp, best, strikes, keep
         p, A, ncc = affine_refine.align(img, tmpl[turn], pts[turn], warp[turn], grid,
                                         iterations=self.affine_iterations, max_shift=self.affine_max_shift)
         sv = np.linalg.svd(A, compute_uv=False)
         similar = (sv[:, 0] < 1.5) & (sv[:, 1] > 0.67)
         good = (ncc >= self.affine_ncc) & similar
+        # Shi & Tomasi's monitoring (1994, section 5): a patch that no affine warp of its first
+        # appearance explains any more straddles two surfaces (an object's edge against the
+        # background, an occluder), and its LK track slides along the edge. Judged against the
+        # track's own best alignment, as image noise alone leaves a faint patch (a transparent
+        # spot on black) less correlated than a contrasted one; and only after
+        # affine_retire_after failures in a row, as a spot passing over a surface (transparent
+        # objects) changes its patch for a few frames and leaves its track right.
+        dissimilarity = 1.0 - ncc
+        best, strikes = best.copy(), strikes.copy()
+        if self.affine_retire > 0:
+            worse = (similar & ~_isolated_spots(tmpl[turn])
+                     & (dissimilarity > self.affine_retire * np.maximum(best[turn], _DISSIMILARITY_FLOOR)))
+            strikes[turn] = np.where(worse, strikes[turn] + 1, 0)
+            keep[turn[strikes[turn] >= max(self.affine_retire_after, 1)]] = False
+        measured = similar & (ncc > -1.0)
+        best[turn[measured]] = np.minimum(best[turn[measured]], dissimilarity[measured])
         out, warp = pts.copy(), warp.copy()
         out[turn[good]] = p[good].astype(np.float32)
         warp[turn[good]] = A[good]
         renew = turn[~similar]
         if renew.size:
             warp[renew] = np.eye(2)
+            best[renew] = np.inf
+            strikes[renew] = 0
             tmpl = tmpl.copy()
             tmpl[renew] = affine_refine.templates(img, out[renew], grid)
-        return out, tmpl, warp
+        return out, tmpl, warp, best, strikes, keep
 
     def _detect(self, gray, pts):
         """New Shi-Tomasi corners at least min_distance from every existing track."""
@@ -255,7 +305,7 @@ class KLTTracker:
         if self._ref is None or self._ref.shape[1] != self.ncc_patch ** 2:
             # First frame, or ncc_patch changed at runtime: verify against this frame from now on.
             self._ref = self._patches(gray if self._prev is None else self._prev, self._pts)
-        self.n_lost_ = self.n_dissimilar_ = self.n_merged_ = 0
+        self.n_lost_ = self.n_dissimilar_ = self.n_merged_ = self.n_retired_ = 0
         affine = self.affine_patch > 0
         grid = img = None
         if affine:
@@ -267,16 +317,23 @@ class KLTTracker:
                 src = img if self._prev is None else self._prev.astype(np.float32)
                 self._tmpl = affine_refine.templates(src, self._pts, grid)
                 self._warp = np.tile(np.eye(2), (self._pts.shape[0], 1, 1))
+                self._best = np.full(self._pts.shape[0], np.inf)
+                self._strikes = np.zeros(self._pts.shape[0], np.int64)
         else:
             self._tmpl = None        # not kept up to date while off
         if self._prev is not None and self._pts.shape[0]:
             pts, ids, sigma, ref, age, kept = self._track(gray)
             if affine:
-                pts, tmpl, warp = self._correct_drift(img, pts, ids, self._tmpl[kept], self._warp[kept], grid)
+                pts, tmpl, warp, best, strikes, keep = self._correct_drift(
+                    img, pts, ids, self._tmpl[kept], self._warp[kept], self._best[kept],
+                    self._strikes[kept], grid)
+                self.n_retired_ = int(np.count_nonzero(~keep))
+                pts, ids, sigma, ref, age = pts[keep], ids[keep], sigma[keep], ref[keep], age[keep]
+                tmpl, warp, best, strikes = tmpl[keep], warp[keep], best[keep], strikes[keep]
         else:
             pts, ids, sigma, ref, age = self._pts, self._ids, self._sigma, self._ref, self._age
             if affine:
-                tmpl, warp = self._tmpl, self._warp
+                tmpl, warp, best, strikes = self._tmpl, self._warp, self._best, self._strikes
         self.n_detected_ = 0
         if pts.shape[0] < self.min_features:
             new = self._detect(gray, pts).astype(np.float32)
@@ -291,12 +348,14 @@ class KLTTracker:
             if affine:
                 tmpl = np.concatenate([tmpl, affine_refine.templates(img, new, grid)])
                 warp = np.concatenate([warp, np.tile(np.eye(2), (n, 1, 1))])
+                best = np.concatenate([best, np.full(n, np.inf)])
+                strikes = np.concatenate([strikes, np.zeros(n, np.int64)])
             self._next_id += n
             self.n_detected_ = n
         self._prev, self._pts, self._ids, self._sigma = gray, pts, ids, sigma
         self._ref, self._age = ref, age
         if affine:
-            self._tmpl, self._warp = tmpl, warp
+            self._tmpl, self._warp, self._best, self._strikes = tmpl, warp, best, strikes
         out = np.empty(ids.size, FEATURE_DTYPE)
         out['id'] = ids
         out['u'] = pts[:, 0]
