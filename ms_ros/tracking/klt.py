@@ -252,8 +252,9 @@ class KLTTracker:
         dissimilarity = 1.0 - ncc
         best, strikes = best.copy(), strikes.copy()
         if self.affine_retire > 0:
-            worse = (similar & ~_isolated_spots(tmpl[turn])
-                     & (dissimilarity > self.affine_retire * np.maximum(best[turn], _DISSIMILARITY_FLOOR)))
+            worse = similar & (dissimilarity > self.affine_retire * np.maximum(best[turn], _DISSIMILARITY_FLOOR))
+            if np.any(worse):      # (the spot test only where it matters: it sorts each patch)
+                worse[worse] = ~_isolated_spots(tmpl[turn[worse]])
             strikes[turn] = np.where(worse, strikes[turn] + 1, 0)
             keep[turn[strikes[turn] >= max(self.affine_retire_after, 1)]] = False
         measured = similar & (ncc > -1.0)
