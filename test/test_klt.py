@@ -341,3 +341,15 @@ def test_spots_on_a_flat_ground_are_spared_by_the_affine_retirement():
     spots = 18.0 + 150.0 * np.outer(spot, spot).ravel() + rng.normal(0, 2, (4, 225))
     textured = rng.normal(100, 30, (4, 225))
     assert np.all(klt._isolated_spots(spots)) and not np.any(klt._isolated_spots(textured))
+
+
+def test_a_repeated_frame_leaves_every_track_as_it_is():
+    tex = _texture(4)
+    tracker = KLTTracker(max_features=200)
+    for k in range(8):
+        feats = tracker.step(_shifted(tex, 0.8 * k, 0.3 * k))
+    again = [tracker.step(_shifted(tex, 0.8 * 7, 0.3 * 7)) for _ in range(5)]
+    for f in again:
+        np.testing.assert_array_equal(f, feats)
+    moved = tracker.step(_shifted(tex, 0.8 * 8, 0.3 * 8))
+    assert np.median(moved['u'][np.isin(moved['id'], feats['id'])]) != np.median(feats['u'])

@@ -303,6 +303,10 @@ class KLTTracker:
         if gray.shape != self._shape:
             self.reset()
             self._shape = gray.shape
+        if self._prev is not None and np.array_equal(gray, self._prev):
+            # A repeated frame (a duplicated message, a driver that resends) shows no motion:
+            # the tracks stand as they are, and no check counts it as new evidence.
+            return self._features(self._ids, self._pts, self._sigma)
         if self._ref is None or self._ref.shape[1] != self.ncc_patch ** 2:
             # First frame, or ncc_patch changed at runtime: verify against this frame from now on.
             self._ref = self._patches(gray if self._prev is None else self._prev, self._pts)
@@ -357,6 +361,10 @@ class KLTTracker:
         self._ref, self._age = ref, age
         if affine:
             self._tmpl, self._warp, self._best, self._strikes = tmpl, warp, best, strikes
+        return self._features(ids, pts, sigma)
+
+    @staticmethod
+    def _features(ids, pts, sigma):
         out = np.empty(ids.size, FEATURE_DTYPE)
         out['id'] = ids
         out['u'] = pts[:, 0]
