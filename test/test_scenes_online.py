@@ -161,6 +161,11 @@ def test_a_leaving_box_posed_from_its_shape_turns_as_smoothly_as_it_did_in_view(
     assert leaving_median() > 4.0
 
 
+# The tracker without its affine retirement (session 19's): the tracks some cases below were
+# found on.
+UNRETIRED_TRACKS = {'affine_retire': 0.0}
+
+
 def replay_images(name, seed, frames=90, poses=False, tracker=None, **params):
     """score_replay of a scene's rendered images through the KLT tracker and OnlineSegmenter in
     line (the pipeline of `ms-replay` on an image bag, without DDS), truth from the id mask;
@@ -178,11 +183,10 @@ def test_objects_apart_are_not_merged_on_a_short_common_history(monkeypatch):
     # the pose history shows them one body over a window's span (_merge_unproven): measured
     # 1.2 % wrong and no switch, 4.3 % and 2 switches when the fits had their way. On the
     # tracks of the tracker without its affine retirement (session 19's), which make the case.
-    tracks = {'affine_retire': 0.0}
-    scores, _ = replay_images('enter-leave', 2, tracker=tracks)
+    scores, _ = replay_images('enter-leave', 2, tracker=UNRETIRED_TRACKS)
     assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.02, scores['misclassification']
     monkeypatch.setattr(OnlineSegmenter, '_merge_unproven', lambda self, *a: False)
-    scores, _ = replay_images('enter-leave', 2, tracker=tracks)
+    scores, _ = replay_images('enter-leave', 2, tracker=UNRETIRED_TRACKS)
     assert scores['id_switches'] >= 1 and scores['misclassification'] >= 0.03
 
 
@@ -209,11 +213,10 @@ def test_a_split_of_the_box_still_in_view_is_not_taken_for_the_one_that_left(mon
     # comes back is tracked anew (_returning). Measured 0.31 % and no switch; 2.37 % and 2
     # switches before. On the tracks of the tracker without its affine retirement (session
     # 19's), where the staying box splits: with it, it does not (0.35 %, no switch).
-    tracks = {'affine_retire': 0.0}
-    scores, _ = replay_images('enter-leave', 20, tracker=tracks)
+    scores, _ = replay_images('enter-leave', 20, tracker=UNRETIRED_TRACKS)
     assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.015, scores['misclassification']
     monkeypatch.setattr(OnlineSegmenter, '_returning', lambda self, feature_ids, labels: True)
-    scores, _ = replay_images('enter-leave', 20, tracker=tracks)
+    scores, _ = replay_images('enter-leave', 20, tracker=UNRETIRED_TRACKS)
     assert scores['id_switches'] >= 1
 
 

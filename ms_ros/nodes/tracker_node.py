@@ -79,8 +79,7 @@ PARAMS = (
 _KLT_PARAMS = ('max_features', 'min_features', 'quality_level', 'min_distance', 'block_size',
                'win_size', 'max_level', 'fb_threshold', 'sigma_floor', 'ncc_threshold', 'ncc_patch',
                'ncc_refresh', 'merge_distance', 'retry_win_size', 'affine_patch', 'affine_ncc',
-               'affine_max_shift', 'affine_every', 'affine_retire',
-               'affine_retire_after')
+               'affine_max_shift', 'affine_every', 'affine_retire', 'affine_retire_after')
 
 
 def _check_combination(values):

@@ -1,4 +1,6 @@
 """Pyramidal Lucas-Kanade feature tracker with persistent ids (plain class, OpenCV, no rclpy)."""
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 
@@ -25,6 +27,31 @@ def _isolated_spots(templates):
     energy = np.sort((templates - np.median(templates, axis=1, keepdims=True)) ** 2, axis=1)[:, ::-1]
     quarter = max(1, energy.shape[1] // 4)
     return energy[:, :quarter].sum(axis=1) > _SPOT_SHARE * np.maximum(energy.sum(axis=1), 1e-9)
+
+
+@dataclass
+class _AffineTracks:
+    """The affine drift correction's state of each track, row for row with the tracks."""
+
+    tmpl: np.ndarray      # (N, G) first appearances on the template grid
+    warp: np.ndarray      # (N, 2, 2) current warps of those templates
+    best: np.ndarray      # (N,) least dissimilarity 1 - ncc of the track's alignments so far
+    strikes: np.ndarray   # (N,) alignments in a row that failed the retirement test
+
+    @classmethod
+    def new(cls, image, pts, grid):
+        """Fresh state of tracks at pts: their patches of `image` (float32) as templates."""
+        n = pts.shape[0]
+        return cls(affine_refine.templates(image, pts, grid), np.tile(np.eye(2), (n, 1, 1)),
+                   np.full(n, np.inf), np.zeros(n, np.int64))
+
+    def take(self, rows):
+        return _AffineTracks(self.tmpl[rows], self.warp[rows], self.best[rows], self.strikes[rows])
+
+    def extend(self, other):
+        return _AffineTracks(*(np.concatenate([a, b]) for a, b in
+                               zip((self.tmpl, self.warp, self.best, self.strikes),
+                                   (other.tmpl, other.warp, other.best, other.strikes))))
 
 
 class KLTTracker:
@@ -114,10 +141,7 @@ class KLTTracker:
         self._sigma = np.empty(0, np.float32)
         self._ref = None  # (N, P*P) reference patches, sized lazily (ncc_patch may change)
         self._age = np.empty(0, np.int64)
-        self._tmpl = None  # (N, G) first appearances for the affine drift correction, lazily sized
-        self._warp = np.empty((0, 2, 2))
-        self._best = np.empty(0)  # least dissimilarity 1 - ncc of each track's alignments so far
-        self._strikes = np.empty(0, np.int64)  # alignments in a row that failed the retirement test
+        self._affine = None  # _AffineTracks of the drift correction, lazily sized
         self.n_lost_ = 0
         self.n_dissimilar_ = 0
         self.n_merged_ = 0
@@ -221,23 +245,23 @@ class KLTTracker:
         return (p1[ok], self._ids[ok], np.maximum(sigma, self.sigma_floor).astype(np.float32),
                 ref[ok], age[ok], np.flatnonzero(ok))
 
-    def _correct_drift(self, img, pts, ids, tmpl, warp, best, strikes, grid):
+    def _correct_drift(self, img, pts, ids, state, grid):
         """Tracks registered to their first appearance under an affine warp (affine_refine).
 
-        img: the frame as float32. One track in `affine_every` is aligned per frame (by id, in
-        turn): drift grows by a few hundredths of a pixel per frame, so every other frame keeps
-        it as small at half the cost. A track whose alignment fails (affine_ncc,
-        affine_max_shift) keeps the LK position and tries again from the same template; one
-        whose warp has stretched far from a similarity of its start takes its current
-        appearance as the new template. Returns (pts, tmpl, warp, best, strikes, keep), keep
-        False for the tracks to retire (affine_retire).
+        img: the frame as float32; state: the tracks' _AffineTracks, updated in place. One
+        track in `affine_every` is aligned per frame (by id, in turn): drift grows by a few
+        hundredths of a pixel per frame, so every other frame keeps it as small at half the
+        cost. A track whose alignment fails (affine_ncc, affine_max_shift) keeps the LK
+        position and tries again from the same template; one whose warp has stretched far from
+        a similarity of its start takes its current appearance as the new template. Returns
+        (pts, keep), keep False for the tracks to retire (affine_retire).
         """
         self._frame_count += 1
         keep = np.ones(pts.shape[0], bool)
         turn = np.flatnonzero((ids.astype(np.int64) + self._frame_count) % max(self.affine_every, 1) == 0)
         if turn.size == 0:
-            return pts, tmpl, warp, best, strikes, keep
-        p, A, ncc = affine_refine.align(img, tmpl[turn], pts[turn], warp[turn], grid,
+            return pts, keep
+        p, A, ncc = affine_refine.align(img, state.tmpl[turn], pts[turn], state.warp[turn], grid,
                                         iterations=self.affine_iterations, max_shift=self.affine_max_shift)
         sv = np.linalg.svd(A, compute_uv=False)
         similar = (sv[:, 0] < 1.5) & (sv[:, 1] > 0.67)
@@ -250,26 +274,25 @@ class KLTTracker:
         # affine_retire_after failures in a row, as a spot passing over a surface (transparent
         # objects) changes its patch for a few frames and leaves its track right.
         dissimilarity = 1.0 - ncc
-        best, strikes = best.copy(), strikes.copy()
+        best, strikes = state.best, state.strikes
         if self.affine_retire > 0:
             worse = similar & (dissimilarity > self.affine_retire * np.maximum(best[turn], _DISSIMILARITY_FLOOR))
             if np.any(worse):      # (the spot test only where it matters: it sorts each patch)
-                worse[worse] = ~_isolated_spots(tmpl[turn[worse]])
+                worse[worse] = ~_isolated_spots(state.tmpl[turn[worse]])
             strikes[turn] = np.where(worse, strikes[turn] + 1, 0)
             keep[turn[strikes[turn] >= max(self.affine_retire_after, 1)]] = False
         measured = similar & (ncc > -1.0)
         best[turn[measured]] = np.minimum(best[turn[measured]], dissimilarity[measured])
-        out, warp = pts.copy(), warp.copy()
+        out = pts.copy()
         out[turn[good]] = p[good].astype(np.float32)
-        warp[turn[good]] = A[good]
+        state.warp[turn[good]] = A[good]
         renew = turn[~similar]
         if renew.size:
-            warp[renew] = np.eye(2)
+            state.warp[renew] = np.eye(2)
             best[renew] = np.inf
             strikes[renew] = 0
-            tmpl = tmpl.copy()
-            tmpl[renew] = affine_refine.templates(img, out[renew], grid)
-        return out, tmpl, warp, best, strikes, keep
+            state.tmpl[renew] = affine_refine.templates(img, out[renew], grid)
+        return out, keep
 
     def _detect(self, gray, pts):
         """New Shi-Tomasi corners at least min_distance from every existing track."""
@@ -316,29 +339,24 @@ class KLTTracker:
         if affine:
             grid = affine_refine.template_grid(self.affine_patch)
             img = gray.astype(np.float32)
-            if self._tmpl is None or self._tmpl.shape[1] != grid.shape[0]:
+            if self._affine is None or self._affine.tmpl.shape[1] != grid.shape[0]:
                 # First frame, affine_patch changed, or turned back on: templates from the frame
                 # the points are in.
                 src = img if self._prev is None else self._prev.astype(np.float32)
-                self._tmpl = affine_refine.templates(src, self._pts, grid)
-                self._warp = np.tile(np.eye(2), (self._pts.shape[0], 1, 1))
-                self._best = np.full(self._pts.shape[0], np.inf)
-                self._strikes = np.zeros(self._pts.shape[0], np.int64)
+                self._affine = _AffineTracks.new(src, self._pts, grid)
         else:
-            self._tmpl = None        # not kept up to date while off
+            self._affine = None      # not kept up to date while off
         if self._prev is not None and self._pts.shape[0]:
             pts, ids, sigma, ref, age, kept = self._track(gray)
             if affine:
-                pts, tmpl, warp, best, strikes, keep = self._correct_drift(
-                    img, pts, ids, self._tmpl[kept], self._warp[kept], self._best[kept],
-                    self._strikes[kept], grid)
+                state = self._affine.take(kept)
+                pts, keep = self._correct_drift(img, pts, ids, state, grid)
                 self.n_retired_ = int(np.count_nonzero(~keep))
                 pts, ids, sigma, ref, age = pts[keep], ids[keep], sigma[keep], ref[keep], age[keep]
-                tmpl, warp, best, strikes = tmpl[keep], warp[keep], best[keep], strikes[keep]
+                state = state.take(keep)
         else:
             pts, ids, sigma, ref, age = self._pts, self._ids, self._sigma, self._ref, self._age
-            if affine:
-                tmpl, warp, best, strikes = self._tmpl, self._warp, self._best, self._strikes
+            state = self._affine
         self.n_detected_ = 0
         if pts.shape[0] < self.min_features:
             new = self._detect(gray, pts).astype(np.float32)
@@ -351,16 +369,13 @@ class KLTTracker:
             ref = np.concatenate([ref, self._patches(gray, new)])
             age = np.concatenate([age, np.zeros(n, np.int64)])
             if affine:
-                tmpl = np.concatenate([tmpl, affine_refine.templates(img, new, grid)])
-                warp = np.concatenate([warp, np.tile(np.eye(2), (n, 1, 1))])
-                best = np.concatenate([best, np.full(n, np.inf)])
-                strikes = np.concatenate([strikes, np.zeros(n, np.int64)])
+                state = state.extend(_AffineTracks.new(img, new, grid))
             self._next_id += n
             self.n_detected_ = n
         self._prev, self._pts, self._ids, self._sigma = gray, pts, ids, sigma
         self._ref, self._age = ref, age
         if affine:
-            self._tmpl, self._warp, self._best, self._strikes = tmpl, warp, best, strikes
+            self._affine = state
         return self._features(ids, pts, sigma)
 
     @staticmethod
