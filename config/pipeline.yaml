@@ -48,5 +48,6 @@ segmentation_node:
     camera_model: weak-perspective   # or orthographic (affine), or perspective for close-ups (labels checked on epipolar geometry)
     epipolar_check: auto                 # auto (with perspective only) | on | off
     background_fit: process
+    segmenter_worker: process             # process | thread: where the per-frame segmentation runs
 tracker_node:
   ros__parameters: {}

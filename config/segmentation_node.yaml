@@ -51,3 +51,4 @@ segmentation_node:
     camera_model: weak-perspective   # or orthographic (affine), or perspective for close-ups (labels checked on epipolar geometry)
     epipolar_check: auto                 # auto (with perspective only) | on | off
     background_fit: process               # process | thread | off: where the batch fit runs
+    segmenter_worker: process             # process | thread: where the per-frame segmentation runs

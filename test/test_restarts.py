@@ -88,6 +88,21 @@ def test_normal_streams_and_one_frame_glitches_do_not_look_like_restarts():
     assert win.dropped['id_restart'] == 1 and win.fill == 1
 
 
+def test_frames_skipped_under_load_are_motion_not_a_restart():
+    # 200 points moving 4 px a frame; the segmenter falls behind and misses 7 frames: the
+    # points come back 32 px on, beyond the 20 px a frame allows, but 8 periods later.
+    rng = np.random.default_rng(3)
+    ids, u0, v0 = np.arange(200), rng.uniform(50, 400, 200), rng.uniform(50, 400, 200)
+    period = 33_333_333
+    win = SlidingWindow(F=30)
+    for f in list(range(10)) + [17]:
+        win.push(ids, u0 + 4.0 * f, v0, None, (f + 1) * period)
+    assert win.dropped['id_restart'] == 0 and win.fill == 11
+    # The same gap with the ids handed out again to other points is still a restart.
+    win.push(ids, rng.permutation(u0) + 72.0, rng.permutation(v0), None, 26 * period)
+    assert win.dropped['id_restart'] == 1 and win.fill == 1
+
+
 # -- real nodes -------------------------------------------------------------------------------
 @pytest.fixture(scope='module')
 def bag_frames(repo_root):

@@ -521,8 +521,8 @@ def _main(argv):
     args = parse_args(argv)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     if not args.no_segmenter and Path(args.bag).exists():
-        from ms_ros.core.fit_process import FitProcess
-        FitProcess.prestart()
+        from ms_ros.core import segmenter_process
+        segmenter_process.prestart()
     # The recorder's message definitions, loaded while this thread waits (for DDS, the fit
     # process): about 0.1 s less before the first frame is recorded.
     from ms_ros.bagio.writer import preload_typestore

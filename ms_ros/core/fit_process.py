@@ -12,6 +12,9 @@ import threading
 from concurrent.futures import Future
 
 _prestarted = []
+# Niceness of a fit child: the fits are background work, so when the cores are short the
+# frames' own work (tracking, labelling, posing) goes first and a fit lands a few frames later.
+FIT_NICENESS = 10
 
 
 class FitProcess:
@@ -22,23 +25,30 @@ class FitProcess:
     """
 
     @classmethod
-    def prestart(cls):
-        """Start one child now, for the next OnlineSegmenter that wants a process to take."""
-        if not _prestarted:
-            _prestarted.append(cls())
+    def prestart(cls, niceness=FIT_NICENESS, prestart_fits=False):
+        """Start one child of this niceness now, for the next user that wants one to take."""
+        if not any(proc.niceness == niceness for proc in _prestarted):
+            _prestarted.append(cls(niceness, prestart_fits))
 
     @classmethod
-    def take_prestarted(cls):
-        """The prestarted child, if any and still alive (then it is no longer on offer)."""
-        while _prestarted:
-            proc = _prestarted.pop()
+    def take_prestarted(cls, niceness=FIT_NICENESS):
+        """The prestarted child of this niceness, if any and still alive (then no longer on offer)."""
+        for proc in [p for p in _prestarted if p.niceness == niceness]:
+            _prestarted.remove(proc)
             if proc._proc.poll() is None:
                 return proc
         return None
 
-    def __init__(self):
+    def __init__(self, niceness=FIT_NICENESS, prestart_fits=False):
+        """niceness: the child's; prestart_fits: the child prestarts a fit child of its own
+        first thing (a child that will run an OnlineSegmenter), before its own imports."""
+        self.niceness = int(niceness)
         # One BLAS thread in the child: the other cores serve the frames.
-        env = dict(os.environ, OPENBLAS_NUM_THREADS='1', OMP_NUM_THREADS='1', MKL_NUM_THREADS='1')
+        env = dict(os.environ, OPENBLAS_NUM_THREADS='1', OMP_NUM_THREADS='1', MKL_NUM_THREADS='1',
+                   MS_ROS_CHILD_NICENESS=str(self.niceness))
+        env.pop('MS_ROS_PRESTART_FITS', None)
+        if prestart_fits:
+            env['MS_ROS_PRESTART_FITS'] = '1'
         self._proc = subprocess.Popen(
             [sys.executable, '-c', 'from ms_ros.core.fit_process import serve_fits; serve_fits()'],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
@@ -46,6 +56,10 @@ class FitProcess:
         self._futures = collections.deque()
         self._reader = threading.Thread(target=self._read, name='ms_ros_fit_reader', daemon=True)
         self._reader.start()
+
+    @property
+    def alive(self):
+        return self._proc.poll() is None
 
     def submit(self, fn, *args):
         future = Future()
@@ -91,6 +105,11 @@ def serve_fits():
     import signal
     # Ctrl-C reaches the whole process group: the parent decides, and closes our stdin.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    niceness = int(os.environ.get('MS_ROS_CHILD_NICENESS', FIT_NICENESS))
+    if niceness:
+        os.nice(niceness)
+    if os.environ.pop('MS_ROS_PRESTART_FITS', None):
+        FitProcess.prestart()        # its imports overlap with ours
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
     sys.stdout = sys.stderr          # a stray print must not corrupt the result pipe
     # Import the fitting code (and the default method) while the parent is still starting up;

@@ -18,6 +18,9 @@ RESTART_FRACTION = 0.5
 RESTART_MIN_POINTS = 5
 RESTART_JUMP_PX = 20.0
 RESTART_JUMP_FACTOR = 5.0
+# A jump is allowed to grow with the time since a track was last seen up to this many frame
+# periods: a tracker restarted after a long pause still shows as points far from their place.
+RESTART_MAX_PERIODS = 10.0
 
 
 @dataclass
@@ -123,7 +126,7 @@ class SlidingWindow:
             self.dropped['reset'] += 1
             counts['reset'] = 1
             self.reset()
-        elif check_restart and self._fill and self.ids_restarted(ids, u, v):
+        elif check_restart and self._fill and self.ids_restarted(ids, u, v, stamp):
             self.dropped['reset'] += 1
             self.dropped['id_restart'] += 1
             counts['reset'] = counts['id_restart'] = 1
@@ -150,8 +153,14 @@ class SlidingWindow:
         cols = self._order[pos]
         return self._col_ids[cols] == ids, cols
 
-    def ids_restarted(self, ids, u, v):
-        """Whether this (cleaned) frame's ids look handed out anew by a restarted tracker."""
+    def ids_restarted(self, ids, u, v, stamp=None):
+        """Whether this (cleaned) frame's ids look handed out anew by a restarted tracker.
+
+        A track's jump is judged against the time since the window last saw it, counted in
+        the window's frame periods when stamp is given: frames the segmenter dropped (it fell
+        behind) or the tracker skipped leave the points that much further on, which is motion,
+        not new ids (occlusion seed 28 at real time restarted its window on such a gap).
+        """
         if ids.size < RESTART_MIN_POINTS:
             return False
         found, cols = self._find(ids)
@@ -163,12 +172,20 @@ class SlidingWindow:
         back = np.argmax(seen[::-1], axis=0)                 # frames since last seen, minus one
         last = hist[self._fill - 1 - back, np.arange(c.size)]
         step = np.hypot(u[found] - last[:, 0], v[found] - last[:, 1])
+        elapsed = back + 1.0                                 # in frame periods
         scale = 0.0
         if self._fill >= 2:
+            stamps = self._stamps[rows]
+            period = float(np.median(np.diff(stamps)))
+            last_gap = 1.0
+            if stamp is not None and period > 0:
+                since = (int(stamp) - stamps[self._fill - 1 - back]) / period
+                elapsed = np.maximum(elapsed, np.minimum(since, RESTART_MAX_PERIODS))
+                last_gap = max(1.0, (stamps[-1] - stamps[-2]) / period)
             both = seen[-1] & seen[-2]
             if both.any():
-                scale = float(np.median(np.hypot(*(hist[-1, both] - hist[-2, both]).T)))
-        jumped = step > max(RESTART_JUMP_PX, RESTART_JUMP_FACTOR * scale) * (back + 1)
+                scale = float(np.median(np.hypot(*(hist[-1, both] - hist[-2, both]).T))) / last_gap
+        jumped = step > max(RESTART_JUMP_PX, RESTART_JUMP_FACTOR * scale) * elapsed
         suspicious = np.count_nonzero(reused) + np.count_nonzero(jumped)
         return suspicious >= max(RESTART_MIN_POINTS, RESTART_FRACTION * ids.size)
 

@@ -3,7 +3,9 @@
 A thin shell around ms_ros.core.online.OnlineSegmenter (as camera_calibration's node around its
 Calibrator): the subscription only decodes and queues; a worker thread takes frames from a bounded
 drop-oldest queue, so when the segmenter is slower than the camera, old frames are dropped (and
-counted in /diagnostics) and latency stays flat.
+counted in /diagnostics) and latency stays flat. By default the segmenter itself lives in a child
+process (segmenter_worker: process, ms_ros.core.segmenter_process), so its Python work does not
+share a GIL with the executor or with a tracker node in the same process.
 """
 import json
 import sys
@@ -25,6 +27,7 @@ from msg_conversions.stamps import make_header, stamp_to_ns
 from ms_ros.core.online import HIDING_ACCEL_STD, OnlineSegmenter
 import ms_ros.core.shape_motion  # noqa: F401  (imported now, not while the first frames queue up)
 from ms_ros.core.registry import METHODS, segmenter_class
+from ms_ros.core.segmenter_process import SegmenterProcess
 from ms_ros.nodes.common import (
     QOS_CHOICES, DiagnosticsPublisher, DropOldestQueue, Param, ProblemLog, RateLatency,
     add_validation, declare_parameters, limit_blas_threads, qos_overrides, qos_profile, run_node)
@@ -114,6 +117,9 @@ PARAMS = (
     Param('background_fit', 'process', 'where the batch segmenter runs while frames are labelled from the last '
           'model: process (no shared GIL), thread, or off (in line, every run_every frames)',
           choices=('process', 'thread', 'off')),
+    Param('segmenter_worker', 'process', 'where the per-frame segmentation runs: process (a child '
+          'process, no GIL shared with this process\'s executor or a tracker beside it) or thread',
+          choices=('process', 'thread')),
     Param('diagnostics_period', 1.0, 'seconds between /diagnostics messages', range=(0.05, 3600.0),
           read_only=True),
 )
@@ -123,14 +129,14 @@ _SEGMENTER_KEYS = ('method', 'segmenter_params', 'window_frames', 'run_every', '
                    'min_track_frames',
                    'coverage', 'n_objects', 'min_assign_frames', 'assign_threshold', 'spatial_neighbours',
                    'young_confidence', 'reacquire_radius', 'reacquire_frames', 'reacquire_confidence', 'pose_history', 'pose_accel_std', 'hiding_accel_std', 'min_overlap', 'id_memory', 'compute_poses', 'camera_model', 'epipolar_check', 'background_fit',
+                   'segmenter_worker',
                    'order_gain', 'order_persistence', 'order_noise_floor', 'order_coherence',
                    'order_split_ratio', 'order_split_gate')
 
 
-def make_online_segmenter(values):
-    """OnlineSegmenter from node parameter values; ValueError / ImportError on a bad combination."""
-    segmenter_class(values['method'])        # imports the method now, not at the first frame
-    return OnlineSegmenter(
+def online_segmenter_kwargs(values):
+    """OnlineSegmenter keyword arguments from node parameter values."""
+    return dict(
         method=values['method'], F=values['window_frames'], run_every=values['run_every'],
         min_frames=values['min_frames'], first_model_fits=values['first_model_fits'],
         min_track_frames=values['min_track_frames'],
@@ -148,6 +154,17 @@ def make_online_segmenter(values):
         compute_poses=values['compute_poses'], camera_model=values['camera_model'],
         epipolar_check={'auto': None, 'on': True, 'off': False}[values['epipolar_check']],
         background=values['background_fit'])
+
+
+def make_online_segmenter(values):
+    """OnlineSegmenter (or SegmenterProcess, by segmenter_worker) from node parameter values;
+    ValueError / ImportError on a bad combination, at once."""
+    segmenter_class(values['method'])        # imports the method now, not at the first frame
+    kwargs = online_segmenter_kwargs(values)
+    if values['segmenter_worker'] == 'process':
+        OnlineSegmenter(**dict(kwargs, background='off'))     # checks the combination here
+        return SegmenterProcess(**kwargs)
+    return OnlineSegmenter(**kwargs)
 
 
 class SegmentationNode(Node):
@@ -333,11 +350,13 @@ class SegmentationNode(Node):
     def diagnostic_values(self):
         stats = dict(self._last_stats)
         rate = self.meter.take()
-        with self._lock:
-            seg = self.segmenter
-            dropped = dict(seg.dropped)
-            fill = seg.window.fill
-            errors = seg.segmenter_errors
+        # Not under self._lock: the worker holds it for a whole frame and takes it again at
+        # once, so the executor thread waited here for frames on end while images and
+        # features queued up behind it (and were dropped). Reads of ints are atomic.
+        seg = self.segmenter
+        dropped = seg.dropped
+        fill = seg.window.fill
+        errors = seg.segmenter_errors
         values = {
             'rate_hz': rate['rate_hz'],
             'latency_ms_mean': rate['latency_ms_mean'],
