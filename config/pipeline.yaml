@@ -14,6 +14,7 @@ segmentation_node:
     features_queue_depth: 10
     image_qos: sensor_data
     queue_size: 5
+    light_poses_when_behind: true        # frames waiting: pose without a refit (catch up, drop none)
     max_features: 3000                    # more per frame: the longest-lived are kept, the rest labelled -1
     blas_threads: 1
     diagnostics_period: 1.0

@@ -860,3 +860,34 @@ def test_the_wait_for_a_confirmed_first_model_is_visible_and_bounded():
             first = f
     assert first == 9 + _FIRST_MODEL_WAIT
     assert confirming[9:first] == [True] * _FIRST_MODEL_WAIT and not any(confirming[first:])
+
+
+def test_frames_behind_are_posed_without_a_refit_and_keep_the_pose_score(monkeypatch):
+    # Every other frame "behind" (more frames waiting): posed from the cached shapes or at
+    # the recent rate, no window factorization, and the 30-frame score stays as it was.
+    from ms_ros.core import online
+    from ms_ros.core.replay_scoring import pose_error_summary
+    scene = make_scene(n_frames=80, seed=5, points=(80, 60), enter=(0, 0), leave=(None, None),
+                       noise=0.3, churn=0.01)
+    fits = []
+    real = online.window_motion
+    monkeypatch.setattr(online, 'window_motion', lambda *a, **k: fits.append(1) or real(*a, **k))
+    scores, light_fits = {}, None
+    for every in (0, 2):
+        seg = OnlineSegmenter(segmenter_factory=oracle_factory(scene), min_frames=10)
+        results = []
+        for f in range(80):
+            behind = bool(every) and f % every == 1
+            n = len(fits)
+            out = seg.process(scene.ids[f], scene.u[f], scene.v[f], None, scene.stamps[f], behind=behind)
+            if behind and out is not None:
+                assert len(fits) == n and out.stats['light_poses']
+                assert np.all(np.isfinite(out.rotations)) and np.all(np.isfinite(out.translations))
+                light_fits = True
+            if out is not None:
+                results.append((out, scene.truth[f]))
+        frames = pose_frames(results, scene)
+        scores[every] = max(o['median'] for o in pose_error_summary(frames, lag=30)['per_object'])
+    assert light_fits
+    # measured 0.13 every frame refitted, 0.14 every other one light
+    assert scores[2] < 1.0 and scores[2] < scores[0] + 0.3, scores

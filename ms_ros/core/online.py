@@ -655,9 +655,14 @@ class OnlineSegmenter:
         self._reacquired.reset()
 
     # -- per frame ---------------------------------------------------------
-    def process(self, ids, u, v, sigma=None, stamp=0):
+    def process(self, ids, u, v, sigma=None, stamp=0, behind=False):
         """Add one frame; FrameLabels once the window holds min_frames frames and the first model
-        is confirmed (first_model_fits), else None."""
+        is confirmed (first_model_fits), else None.
+
+        behind: the caller has more frames waiting (it fell behind the camera). The frame is
+        then posed without a refit (_light_pose), which costs a few ms where a refit costs
+        10-45, so the caller catches up instead of dropping frames; the refit due waits for
+        the next frame that is not behind."""
         t0 = time.perf_counter()
         self._frames += 1
         resets = self.window.dropped['reset']
@@ -698,7 +703,7 @@ class OnlineSegmenter:
         self._last_ids, self._last_labels = check.ids[order], labels[order]
         self._reacquired.record(check.ids, check.u, check.v, labels)
         object_ids = np.unique(labels[labels >= 0])
-        rotations, translations = self._poses(X, run, cols, labels, object_ids, bases, check)
+        rotations, translations = self._poses(X, run, cols, labels, object_ids, bases, check, light=behind)
         stats = {
             'rank': -1 if self._rank is None else int(self._rank),
             'n_objects': int(object_ids.size),
@@ -709,6 +714,7 @@ class OnlineSegmenter:
             'ran_segmenter': ran,
             'segment_seconds': self._segment_seconds,
             'frame_seconds': time.perf_counter() - t0,
+            'light_poses': bool(behind),
         }
         if not self._publishing:
             # (Labelled and posed all the same: only the output waits for the first model.)
@@ -1619,7 +1625,24 @@ class OnlineSegmenter:
             return None
         return fit.rotations, t, fit, hist.stamps[rows]
 
-    def _poses(self, X, run, cols, labels, object_ids, bases, check):
+    def _light_pose(self, obj, check, in_obj, translation):
+        """(rotation, translation) of obj on a frame the caller is behind on, without a refit:
+        from its cached shape if that is a plain one (newest_pose, eq. 4 for M_f), else turned
+        on at its recent rate (as for a frame no fit fixes)."""
+        model = self._pose_models.get(obj)
+        if model is not None and not model.kept:
+            inc = self._pose_from_model(model, check, in_obj, obj)
+            if inc is not None:
+                return self._record_pose(obj, int(check.stamp), inc, model, check, in_obj), inc[1]
+        rotation = self.pose_chains.update(obj, self.window.stamps[-1:], None, None, None, extrapolate=True,
+                                           smooth=self._smooths(obj))
+        if model is not None and model.scale:
+            # The image centroid at the depth of the shape's scale, as the fits publish it.
+            translation = np.array([translation[0] / model.scale, translation[1] / model.scale,
+                                    1.0 / model.scale])
+        return rotation, translation
+
+    def _poses(self, X, run, cols, labels, object_ids, bases, check, light=False):
         """Rotation and translation at the newest frame of every object in labels, ascending id.
 
         Per object: shape and motion (C-K section 2.2) of its tracks over the longest span that
@@ -1649,6 +1672,9 @@ class OnlineSegmenter:
             # Fallback for an object too thin to factorise: its image centroid, at the mean depth.
             translations[k] = [check.u[in_obj].mean(), check.v[in_obj].mean(), 1.0]
             if not self.compute_poses:
+                continue
+            if light:
+                rotations[k], translations[k] = self._light_pose(int(obj), check, in_obj, translations[k])
                 continue
             model = self._pose_models.get(int(obj))
             if model is not None and int(obj) != due_obj:

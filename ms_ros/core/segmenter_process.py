@@ -46,9 +46,9 @@ def _create(kwargs, timeout):
     return constants, _state(seg), ready
 
 
-def _process(ids, u, v, sigma, stamp):
+def _process(ids, u, v, sigma, stamp, behind):
     """Child side: one frame; (FrameLabels or None, state)."""
-    return _segmenter.process(ids, u, v, sigma, stamp), _state(_segmenter)
+    return _segmenter.process(ids, u, v, sigma, stamp, behind=behind), _state(_segmenter)
 
 
 def _reset():
@@ -137,7 +137,7 @@ class SegmenterProcess:
     def model_order(self):
         return self._state['model_order']
 
-    def process(self, ids, u, v, sigma=None, stamp=0):
+    def process(self, ids, u, v, sigma=None, stamp=0, behind=False):
         """One frame through the child: FrameLabels or None, as OnlineSegmenter.process.
 
         A child that died is started again (window and object ids restart) and the frame
@@ -145,7 +145,7 @@ class SegmenterProcess:
         if not self._child.alive:
             self._restart('the segmenter process exited')
         self._wait_created()
-        outcome = self._child.submit(_process, ids, u, v, sigma, stamp).result()
+        outcome = self._child.submit(_process, ids, u, v, sigma, stamp, behind).result()
         if isinstance(outcome, Exception):
             if not self._child.alive:
                 self._restart(f'the segmenter process exited ({outcome})')

@@ -117,6 +117,9 @@ PARAMS = (
     Param('background_fit', 'process', 'where the batch segmenter runs while frames are labelled from the last '
           'model: process (no shared GIL), thread, or off (in line, every run_every frames)',
           choices=('process', 'thread', 'off')),
+    Param('light_poses_when_behind', True, 'with frames waiting for the segmenter, pose the frame without a '
+          'refit (from the cached shapes, or at the recent rate of turn): a few ms instead of 10-45',
+          read_only=True),
     Param('segmenter_worker', 'process', 'where the per-frame segmentation runs: process (a child '
           'process, no GIL shared with this process\'s executor or a tracker beside it) or thread',
           choices=('process', 'thread')),
@@ -189,6 +192,8 @@ class SegmentationNode(Node):
         self.problems = ProblemLog(self.get_logger())
         self.meter = RateLatency()
         self.queue = DropOldestQueue(p['queue_size'])
+        self.light_poses_when_behind = p['light_poses_when_behind']
+        self.light_frames = 0                    # frames posed without a refit (the worker was behind)
         self._max_features = p['max_features']
         self._images = {}                        # stamp ns -> Image, the last few frames
         self._images_lock = threading.Lock()
@@ -287,7 +292,11 @@ class SegmentationNode(Node):
         with self._lock:
             seg = self.segmenter
             before = dict(seg.dropped)
-            result = seg.process(arr['id'], arr['u'], arr['v'], arr['sigma'], stamp)
+            # More frames waiting: this one is posed without a refit, so the worker catches up
+            # rather than the queue dropping frames (OnlineSegmenter.process, behind).
+            behind = self.light_poses_when_behind and len(self.queue) > 0
+            result = seg.process(arr['id'], arr['u'], arr['v'], arr['sigma'], stamp, behind=behind)
+            self.light_frames += behind
             after = seg.dropped
         for kind, what in (('nonfinite', 'features with NaN/inf coordinates'),
                            ('duplicate_id', 'features with a repeated id'),
@@ -370,6 +379,7 @@ class SegmentationNode(Node):
             'features': stats.get('window_features', 0),
             'segment_ms': 1e3 * stats.get('segment_seconds', 0.0),
             'dropped_frames_queue': self.queue.dropped,
+            'light_pose_frames': self.light_frames,
             'dropped_bad_layout': self.problems.counts['bad_layout'],
             'dropped_empty': self.problems.counts['empty'] + dropped['empty'],
             'dropped_duplicate_stamp': dropped['duplicate_stamp'],
