@@ -120,7 +120,8 @@ def test_the_node_parameter_and_the_config_files_choose_the_check():
     import yaml
 
     from ms_ros.nodes.segmentation_node import PARAMS, make_online_segmenter
-    values = {p.name: p.default for p in PARAMS}
+    # The OnlineSegmenter itself, in this process (segmenter_worker process would hold it in a child).
+    values = {**{p.name: p.default for p in PARAMS}, 'segmenter_worker': 'thread'}
     assert values['epipolar_check'] == 'auto'
     # auto: with the perspective camera model only.
     assert make_online_segmenter(values).epipolar_check is False

@@ -142,7 +142,8 @@ def test_the_node_parameter_and_the_config_files_reach_the_filter():
 
     from ms_ros.nodes.segmentation_node import PARAMS, make_online_segmenter
     from ms_ros.core.online import HIDING_ACCEL_STD
-    values = {p.name: p.default for p in PARAMS}
+    # The OnlineSegmenter itself, in this process (segmenter_worker process would hold it in a child).
+    values = {**{p.name: p.default for p in PARAMS}, 'segmenter_worker': 'thread'}
     assert values['pose_accel_std'] == 0.0 and values['hiding_accel_std'] == HIDING_ACCEL_STD
     seg = make_online_segmenter(values)
     assert seg.pose_chains.smoother.accel_std == HIDING_ACCEL_STD and not seg._smooth_all

@@ -128,5 +128,8 @@ def serve_fits():
             result = fn(*args)
         except Exception as exc:     # reported to the parent as a failed fit, never a dead child
             result = RuntimeError(f'{type(exc).__name__}: {exc}')
-        pickle.dump(result, stdout, protocol=pickle.HIGHEST_PROTOCOL)
-        stdout.flush()
+        try:
+            pickle.dump(result, stdout, protocol=pickle.HIGHEST_PROTOCOL)
+            stdout.flush()
+        except (BrokenPipeError, OSError):
+            os._exit(0)              # the parent is gone (shut down mid-frame): nobody to answer

@@ -1637,9 +1637,10 @@ class OnlineSegmenter:
         rotation = self.pose_chains.update(obj, self.window.stamps[-1:], None, None, None, extrapolate=True,
                                            smooth=self._smooths(obj))
         if model is not None and model.scale:
-            # The image centroid at the depth of the shape's scale, as the fits publish it.
-            translation = np.array([translation[0] / model.scale, translation[1] / model.scale,
-                                    1.0 / model.scale])
+            # The image centroid at the relative depth of the shape's last scale, 1 / s, as
+            # the fits publish it (published_translations).
+            depth = 1.0 if self._pose_camera == 'orthographic' else 1.0 / model.scale
+            translation = np.array([translation[0], translation[1], depth])
         return rotation, translation
 
     def _poses(self, X, run, cols, labels, object_ids, bases, check, light=False):
