@@ -111,8 +111,9 @@ def _fit(factory, params, Xs, sigma, warm=None, tracks=None):
         W = np.concatenate([Xs[..., 0], Xs[..., 1]], axis=0)          # 2T x N, eq. 1
         labels = np.asarray(seg.labels_, np.int64)
         d = int(params.get('d', 3))                  # the fit's affine subspace dimension
-        labels = _refined(W, labels, int(labels.max()) + 1 if labels.size else 0, d)
-        orders = _order_candidates(seg, W, sigma, d, warm_k=_warm_objects(warm))
+        with subspace.shared_fits(W):
+            labels = _refined(W, labels, int(labels.max()) + 1 if labels.size else 0, d)
+            orders = _order_candidates(seg, W, sigma, d, warm_k=_warm_objects(warm))
         rigid, checked = {}, None
         if tracks is not None:
             labels, orders, rigid, checked = _epipolar_outcome(labels, orders, *tracks)

@@ -7,7 +7,9 @@ should lie much closer to its own object's subspace than to any other's. Unlike 
 fit residual, this does not reward a degenerate (low-rank) object for absorbing points of
 another, because those points stay close to the subspace they came from.
 """
+import contextlib
 import functools
+import threading
 
 import numpy as np
 import scipy.linalg
@@ -48,6 +50,29 @@ def top_eigenvectors(S, d):
     return U
 
 
+_shared = threading.local()
+
+
+@contextlib.contextmanager
+def shared_fits(W):
+    """Within this block, every affine_subspace_distances of this very W (no fits argument)
+    remembers its groups' fits in one dict: a batch fit's K-subspaces refinements, merges and
+    order candidates (online._fit) fit the same groups of one W again and again. The same
+    arithmetic on the same numbers, so the same results."""
+    previous = getattr(_shared, 'entry', None)
+    _shared.entry = (W, {})
+    try:
+        yield
+    finally:
+        _shared.entry = previous
+
+
+def _shared_fits_for(W):
+    entry = getattr(_shared, 'entry', None)
+    return entry[1] if entry is not None and entry[0] is W else {}
+
+
+
 def _group_fit(W, members, d, fits, tag):
     """(mean (2F,), basis (2F, d)) of the affine subspace of W's member columns, kept in fits."""
     key = (tag, d, members.tobytes())
@@ -69,13 +94,13 @@ def affine_subspace_distances(W, labels, k, d=3, observed=None, fits=None):
     fits: optional dict, kept by the caller for one W, remembering every group's fit by its
     members (candidate labellings often share groups, or are permutations of each other).
     """
+    if fits is None:
+        fits = _shared_fits_for(W)
     W = np.asarray(W, dtype=float)
     N = W.shape[1]
     D = np.full((k, N), np.inf)
     if observed is not None and observed.all():
         observed = None
-    if fits is None:
-        fits = {}
     if observed is None:
         return _complete_distances(W, labels, k, d, D, fits)
     O = observed.astype(float)
