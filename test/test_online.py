@@ -891,3 +891,23 @@ def test_frames_behind_are_posed_without_a_refit_and_keep_the_pose_score(monkeyp
     assert light_fits
     # measured 0.13 every frame refitted, 0.14 every other one light
     assert scores[2] < 1.0 and scores[2] < scores[0] + 0.3, scores
+
+
+def test_a_wrong_first_object_count_is_mended_as_soon_with_a_fit_every_third_frame():
+    # Moving-camera seed 29: the first fits see two objects of three. In line, the window
+    # that shows the third comes within the first model's grace; with a fit every third frame
+    # (as a background fit lands in real time on two cores) it must too: 3 frames of two
+    # objects, where a grace counted in frames alone kept 9 (8.5 % wrong).
+    from ms_ros.synth.frames import feature_frames
+    from ms_ros.synth.scenes import build_scene
+    scene = build_scene('moving-camera', seed=29)
+    seg = OnlineSegmenter(background='off', camera_model=scene.camera.model, run_every=3)
+    counts, errors = [], []
+    for k, (ids, u, v, sigma, truth) in enumerate(feature_frames(scene, 45)):
+        out = seg.process(ids, u, v, sigma, stamp=(k + 1) * 33_333_333)
+        if out is not None:
+            counts.append(out.stats['n_objects'])
+            by_id = dict(zip(ids.tolist(), truth.tolist()))
+            errors.append(misclassification(out.labels, np.array([by_id[i] for i in out.ids.tolist()])))
+    assert counts[0] == 2 and all(c == 3 for c in counts[3:]), counts       # measured 222333...
+    assert np.mean(errors) < 0.05, np.mean(errors)                           # measured 3.96 %

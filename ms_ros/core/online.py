@@ -169,6 +169,11 @@ def _refined(W, labels, k, d=3, release=True):
     return ksubspaces.release_captured(W, labels, k, d=d) if release else labels
 
 
+# Fits in which a new first model's object count still follows each window (_first_model_grace):
+# with a fit every frame, order_persistence frames hold more than these.
+_GRACE_FITS = 3
+
+
 # A k-object cut that lowers the fit by less than this share of what k + 1 objects lower it
 # further is taken for a poor spectral cut (_order_candidates): 0.1 and 0.25 mended fewer
 # windows, and the merge replaces a cut only when it fits better.
@@ -619,6 +624,8 @@ class OnlineSegmenter:
         self._vanished = {}                        # object id gone from the model -> frame it went
         self._footprint = {}                       # object id -> (lo, hi, image velocity, frame): _record_footprints
         self._order_since = 0                      # frame of the first model
+        self._fit_frame = 0                        # frame whose window the last adopted fit saw
+        self._fits_since_order = 0                 # fits adopted since the first model
         self._object_peak = {}                     # object id -> most features a fit gave it
         self._agreeing_fits = (0, None)            # (successive fits with one object count, it)
         self._withheld = 0                         # frames labelled but not published before that
@@ -760,7 +767,7 @@ class OnlineSegmenter:
         self._since_run = 0
         job = (X[-T:, sel].copy(), _nan_sigma(self.window.sigma[sel]), self._warm_start(win_ids[sel]),
                self._epipolar_job(X[:, sel], self.window.sigma[sel]))
-        meta = (win_ids[sel], T, self._generation, win_ids[held], self._member_labels(win_ids[held]))
+        meta = (win_ids[sel], T, self._generation, win_ids[held], self._member_labels(win_ids[held]), self._frames)
         if self.background != 'off' and (self._member_ids.size or early):
             # (Else the first fit runs in line: until it there is no model to label frames with.)
             self._pending = (self._executor().submit(*self._job(*job)), meta)
@@ -817,7 +824,11 @@ class OnlineSegmenter:
 
     def _adopt(self, outcome, meta):
         """Make a finished fit the current model (stable ids through the associator); True if adopted."""
-        ids_sel, T, generation, held_ids, held_obj = meta
+        ids_sel, T, generation, held_ids, held_obj, frame = meta
+        # The frame whose window the fit saw: a background fit lands a frame or more after it,
+        # and the first model's grace (order_persistence frames in which the order follows the
+        # window) is counted in the frames fitted, not in the frames it took to fit them.
+        self._fit_frame = frame
         if generation != self._generation:
             return False                      # fitted on a window that has been reset since
         if isinstance(outcome, Exception):
@@ -1063,7 +1074,7 @@ class OnlineSegmenter:
         gains = {}                             # k -> gain of k + 1 objects over k (0: not valid)
         raw = {}                               # the same without the size and silhouette checks
         checked = {}                           # raw, 0 where the split looks like model mismatch
-        settled = self._order is not None and self._frames > self._order_since + self.order_persistence
+        settled = self._order is not None and not self._first_model_grace()
         # The first model has no history to confirm it: it asks for more evidence.
         bar = self.order_gain * (1.5 if self._order is None else 1.0)
         for k in sorted(orders):
@@ -1204,6 +1215,16 @@ class OnlineSegmenter:
         counts = np.bincount(prev[prev >= 0]) if (prev >= 0).any() else np.zeros(0, np.int64)
         return np.flatnonzero(counts >= _MIN_MEMBERS)
 
+    def _first_model_grace(self):
+        """Whether the first model is new enough for the order to follow each window: fits
+        over order_persistence frames from it, and at least _GRACE_FITS fits (in real time a
+        background fit lands every two or three frames, and the windows that would have
+        mended a wrong first count then came too late for a grace counted in frames alone;
+        moving-camera features 29: 9 frames of two objects for three, 4 in line)."""
+        return self._order is not None and (
+            self._fit_frame <= self._order_since + self.order_persistence
+            or self._fits_since_order < _GRACE_FITS)
+
     def _consistent_order(self, labels, orders, feature_ids, T, rigid=None):
         """Labels of the object count kept over time (hysteresis on the per-window model order).
 
@@ -1237,10 +1258,13 @@ class OnlineSegmenter:
         if self._order is not None and k_w > self._order + 1:
             # One object at a time: each added object has to earn its own persistence.
             k_w, strong = self._order + 1, gains.get(self._order, 0.0) >= 4.0 * self.order_gain
-        if self._order is None or k_w == self._order or self._frames <= self._order_since + self.order_persistence:
+        grace = self._first_model_grace()
+        if self._order is not None:
+            self._fits_since_order += 1
+        if self._order is None or k_w == self._order or grace:
             # (During the first frames of a model nothing is settled yet: follow the window.)
             if self._order is None:
-                self._order_since = self._frames
+                self._order_since = self._frames   # when it starts to label (an early first fit saw less)
             self._order, self._order_vote = k_w, (None, 0, 0)
         else:
             prop, count, first = self._order_vote
