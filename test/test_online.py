@@ -619,6 +619,7 @@ def test_one_body_left_in_view_is_not_split_when_its_motion_is_degenerate():
     assert 1 in orders and orders[1][0].tolist() == [0] * N
     seg = OnlineSegmenter()
     seg._order, seg._frames, seg._order_since = 2, 100, 0     # two objects were kept so far
+    seg._fit_frame, seg._fits_since_order = 100, 50
     k, strong = seg._window_order(dict(orders), N, T, allow_one=True)[:2]
     assert k == 1
     labels = seg._consistent_order(np.asarray(fit.labels_), orders, np.arange(N), T)

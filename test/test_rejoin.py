@@ -106,6 +106,7 @@ def _order_segmenter(monkeypatch, left):
     """A segmenter keeping one object, whose next fit asks for two (not on strong evidence)."""
     seg = OnlineSegmenter()
     seg._order, seg._frames, seg._order_since, seg._confirmed = 1, 100, 0, 1
+    seg._fit_frame, seg._fits_since_order = 100, 50          # a model settled long ago
     seg._left = left
     monkeypatch.setattr(seg, '_window_order', lambda *a, **k: (2, False, {}, {}, {}))
     labels = np.repeat([0, 1], 20)
