@@ -322,3 +322,17 @@ def test_debug_image_draws_features_in_object_colours(harness_factory):
         if 0 <= u < 640 and 0 <= v < 480:
             # Overlapping dots may hide one another: the pixel shows some object's colour, not black.
             assert tuple(pixels[v, u]) in {object_colour_bgr8(k) for k in np.unique(lab['label'])}
+
+
+def test_diagnostics_do_not_wait_for_a_frame_in_the_worker(harness_factory):
+    # The worker holds the segmenter's lock for a whole frame and takes it again at once; the
+    # diagnostics timer runs on the executor, which must not wait there (it held images and
+    # features back for up to 600 ms in real-time replays).
+    import threading
+    h = harness_factory()
+    done = threading.Event()
+    with h.node._lock:                      # a frame in the worker
+        threading.Thread(target=lambda: (h.node.diagnostic_values(), done.set()), daemon=True).start()
+        assert done.wait(2.0), 'diagnostics waited for the worker'
+    level, message, values = h.node.diagnostic_values()
+    assert values['window_fill'] == 0 and values['light_pose_frames'] == 0 and values['dropped_frames_queue'] == 0
