@@ -1455,7 +1455,7 @@ class OnlineSegmenter:
         out = adjust_kept_frames(model, use, self.window.trajectories(use)[rows[ok]],
                                  fixed_scale=self._pose_camera == 'orthographic', min_frames=_EXTEND_FRAMES,
                                  max_rms=self.pose_residual_factor * model.residual + model.sigma,
-                                 accel_std=self._kept_accel_std(obj, model), frame_period=self._frame_period())
+                                 accel_std=self._kept_accel_std(obj, model), frame_period=self.window.frame_period())
         if out is None:
             return inc
         model.scale = out[1]
@@ -1466,17 +1466,11 @@ class OnlineSegmenter:
         kept frame from the rotations published for obj so far (see _KEPT_ACCEL_FACTOR)."""
         if model.accel_std is None:
             stamps, published = self.pose_chains.published(obj)
-            period = self._frame_period()
+            period = self.window.frame_period()
             level = acceleration_level(stamps, published, period) if period and stamps.size else None
             model.accel_std = (_KEPT_ACCEL_MAX if level is None else
                                float(np.clip(_KEPT_ACCEL_FACTOR * level, _KEPT_ACCEL_MIN, _KEPT_ACCEL_MAX)))
         return model.accel_std
-
-    def _frame_period(self):
-        """The stream's frame period in stamp units (median over the window), None before two frames."""
-        gaps = np.diff(self.window.stamps)
-        gaps = gaps[gaps > 0]
-        return float(np.median(gaps)) if gaps.size else None
 
     def _weaker_than(self, obj, model, R_w, motion, win_stamps, member_ids, depth):
         """Whether the object's cached shape should pose it rather than this window fit: the

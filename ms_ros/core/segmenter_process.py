@@ -14,36 +14,39 @@ frame, so nothing waits on the child but process() itself.
 from types import SimpleNamespace
 
 from ms_ros.core.fit_process import FitProcess
+from ms_ros.core.window import DROP_KINDS
 
 SEGMENTER_NICENESS = 0
+# What the node reads of a segmenter between frames, sent back with every frame.
+_STATE_KEYS = ('dropped', 'segmenter_errors', 'last_error', 'confirming_first_model', 'model_order')
+_EMPTY_STATE = {'dropped': dict.fromkeys(DROP_KINDS, 0), 'fill': 0, 'segmenter_errors': 0,
+                'last_error': None, 'confirming_first_model': False, 'model_order': None}
+
+_segmenter = None          # the child's OnlineSegmenter (module state of the child process)
 
 
 def prestart():
     """Start the child now (and its fit child), for the next SegmenterProcess to take."""
     FitProcess.prestart(SEGMENTER_NICENESS, prestart_fits=True)
 
-_segmenter = None          # the child's OnlineSegmenter (module state of the child process)
-
 
 def _state(seg):
-    return {'dropped': seg.dropped, 'fill': seg.window.fill, 'segmenter_errors': seg.segmenter_errors,
-            'last_error': seg.last_error, 'confirming_first_model': seg.confirming_first_model,
-            'model_order': seg.model_order}
+    return dict({k: getattr(seg, k) for k in _STATE_KEYS}, fill=seg.window.fill)
 
 
-def _create(kwargs, timeout):
-    """Child side: a new OnlineSegmenter(**kwargs), warmed up; (constants, state, ready)."""
+def _create(kwargs):
+    """Child side: a new OnlineSegmenter(**kwargs), its fit process starting; (constants, state)."""
     global _segmenter
     from ms_ros.core.online import OnlineSegmenter
     if _segmenter is not None:
         _segmenter.close()
     _segmenter = None
     seg = OnlineSegmenter(**kwargs)
-    ready = seg.warm_up(timeout=timeout)
+    seg.warm_up()
     _segmenter = seg
     constants = {'F': seg.F, 'min_frames': seg.min_frames, 'first_model_fits': seg.first_model_fits,
                  'method': seg.method, 'camera_model': seg.camera_model}
-    return constants, _state(seg), ready
+    return constants, _state(seg)
 
 
 def _process(ids, u, v, sigma, stamp, behind):
@@ -56,23 +59,26 @@ def _reset():
     return _state(_segmenter)
 
 
+def _warm_up_fits(timeout):
+    """Child side: OnlineSegmenter.warm_up of the child's segmenter (starts its fit process)."""
+    return _segmenter.warm_up(timeout=timeout)
+
+
 class SegmenterProcess:
     """OnlineSegmenter(**kwargs) in a child process: process(), reset(), warm_up(), close(),
-    and the state the node reads (dropped, window.fill, segmenter_errors, ...)."""
+    its constants (F, min_frames, ...) and the state the node reads (_STATE_KEYS, window.fill)."""
 
     def __init__(self, **kwargs):
         self._kwargs = kwargs
         self._child = None
-        self._ready = False
         self._start(timeout=0.0)
 
     def _start(self, timeout):
         self._child = (FitProcess.take_prestarted(SEGMENTER_NICENESS)
                        or FitProcess(SEGMENTER_NICENESS, prestart_fits=True))
-        self._created = self._child.submit(_create, self._kwargs, 0.0)
+        self._created = self._child.submit(_create, self._kwargs)
         self._constants = None
-        self._apply_state({'dropped': {}, 'fill': 0, 'segmenter_errors': 0, 'last_error': None,
-                           'confirming_first_model': False, 'model_order': None})
+        self._apply_state(_EMPTY_STATE)
         if timeout:
             self.warm_up(timeout)
 
@@ -86,7 +92,7 @@ class SegmenterProcess:
             outcome = self._created.result(timeout=timeout)
             if isinstance(outcome, Exception):
                 raise ValueError(str(outcome).split(': ', 1)[-1])
-            self._constants, state, _ = outcome
+            self._constants, state = outcome
             self._apply_state(state)
         return self._constants
 
@@ -108,34 +114,16 @@ class SegmenterProcess:
             return False
 
     def __getattr__(self, name):
-        # Constants of the segmenter (F, min_frames, ...), once the child has it built.
+        # The state of the last frame (dropped, segmenter_errors, ...), else a constant of the
+        # segmenter, once the child has it built. (Only names not found the usual way come here.)
         if name.startswith('_'):
             raise AttributeError(name)
+        if name in _STATE_KEYS:
+            return self._state[name]
         constants = self._wait_created()
         if name in constants:
             return constants[name]
         raise AttributeError(name)
-
-    @property
-    def dropped(self):
-        from ms_ros.core.window import DROP_KINDS
-        return {k: self._state['dropped'].get(k, 0) for k in DROP_KINDS}
-
-    @property
-    def segmenter_errors(self):
-        return self._state['segmenter_errors']
-
-    @property
-    def last_error(self):
-        return self._state['last_error']
-
-    @property
-    def confirming_first_model(self):
-        return self._state['confirming_first_model']
-
-    @property
-    def model_order(self):
-        return self._state['model_order']
 
     def process(self, ids, u, v, sigma=None, stamp=0, behind=False):
         """One frame through the child: FrameLabels or None, as OnlineSegmenter.process.
@@ -167,8 +155,3 @@ class SegmenterProcess:
         if self._child is not None:
             self._child.shutdown(wait=True)
             self._child = None
-
-
-def _warm_up_fits(timeout):
-    """Child side: OnlineSegmenter.warm_up of the child's segmenter (starts its fit process)."""
-    return _segmenter.warm_up(timeout=timeout)

@@ -72,7 +72,6 @@ def _shared_fits_for(W):
     return entry[1] if entry is not None and entry[0] is W else {}
 
 
-
 def _group_fit(W, members, d, fits, tag):
     """(mean (2F,), basis (2F, d)) of the affine subspace of W's member columns, kept in fits."""
     key = (tag, d, members.tobytes())

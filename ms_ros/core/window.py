@@ -176,9 +176,9 @@ class SlidingWindow:
         scale = 0.0
         if self._fill >= 2:
             stamps = self._stamps[rows]
-            period = float(np.median(np.diff(stamps)))
+            period = self.frame_period()
             last_gap = 1.0
-            if stamp is not None and period > 0:
+            if stamp is not None and period:
                 since = (int(stamp) - stamps[self._fill - 1 - back]) / period
                 elapsed = np.maximum(elapsed, np.minimum(since, RESTART_MAX_PERIODS))
                 last_gap = max(1.0, (stamps[-1] - stamps[-2]) / period)
@@ -261,6 +261,13 @@ class SlidingWindow:
     def sigma(self):
         """(N,) latest pixel std reported for each feature (NaN = never reported)."""
         return self._sigma[:self._col_ids.size][self._order]
+
+    def frame_period(self):
+        """The stream's frame period in stamp units (median of the gaps between held frames),
+        None before two frames."""
+        gaps = np.diff(self.stamps)
+        gaps = gaps[gaps > 0]
+        return float(np.median(gaps)) if gaps.size else None
 
     @property
     def stamps(self):
