@@ -354,17 +354,19 @@ def test_background_fit_labels_every_frame_from_the_last_model(mode):
     seg = OnlineSegmenter(first_model_fits=1, method='sim', background=mode)
     seg.warm_up()
     try:
-        results = []
+        results, flushed = [], 0
         for f in range(60):
             out = seg.process(scene.ids[f], scene.u[f], scene.v[f], None, scene.stamps[f])
             if out is not None:
                 results.append((out, scene.truth[f]))
             if f % 10 == 0:
-                seg.flush()        # deterministic: a fit started here is adopted by the next frame
+                # A fit in flight here is adopted now: at least one a 10 frames, however busy
+                # the machine (a fit still running at the next frame lands in a later one).
+                flushed += bool(seg.flush())
         assert len(results) == 60 - seg.min_frames + 1
         errors, switches = summary(results)
         assert errors.mean() < 0.03 and switches == 0
-        adopted = sum(out.stats['ran_segmenter'] for out, _ in results)
+        adopted = flushed + sum(out.stats['ran_segmenter'] for out, _ in results)
         assert 3 <= adopted < len(results)       # fits ran beside the frames, not on every one
     finally:
         seg.close()

@@ -102,6 +102,41 @@ def test_a_hidden_object_coming_back_takes_its_old_id():
     assert out[:20].tolist() == fitted[:20].tolist()
 
 
+def test_the_span_a_new_object_is_judged_over_holds_most_of_its_tracks():
+    seg = _window_with(_occlusion_window())
+    old, new, near = np.arange(20), 100 + np.arange(20), 1000 + np.arange(40)
+    # A new object's fit took in 5 of the far box's older tracks: the longest span sees only them.
+    mixed = np.concatenate([old[:5], new])
+    assert seg._common_span(mixed, near) == (0, 20)
+    assert seg._common_span(mixed, near, most_of_a=True) == (13, 7)
+
+
+def test_an_object_wholly_hidden_comes_back_on_its_image_velocity():
+    # The far box's first face is seen until frame 11, its other face only from frame 16:
+    # never in view together, so no subspace compares them; the near box moves 3 px a frame.
+    tracks = _occlusion_window()
+    tracks[0] = (tracks[0][0], 0, 11)
+    tracks[100] = (tracks[100][0], 16, F - 1)
+    old, new, near = np.arange(20), 100 + np.arange(20), 1000 + np.arange(40)
+    ids_sel = np.concatenate([new, near])
+    assert _window_with(tracks)._common_span(new, old) is None
+
+    def rejoined(last_velocity):
+        seg = _window_with(tracks)
+        here = seg.window.trajectories(new)[-1]
+        seg.associator.update(np.concatenate([old, near]), np.repeat([0, 1], [20, 40]))
+        fitted = seg.associator.update(ids_sel, np.repeat([0, 1], [20, 40]))
+        seg._vanished = {0: seg._frames - 10}
+        seg._footprint = {0: (here.min(axis=0), here.max(axis=0), np.zeros(2), seg._frames - 20)}
+        seg._last_velocity = {} if last_velocity is None else {0: np.asarray(last_velocity, float)}
+        out = seg._rejoin_hidden(ids_sel, fitted, {1}, np.zeros(0, np.int64), np.zeros(0, np.int64), 10)
+        return out[:20].tolist() == [0] * 20
+
+    assert rejoined((0.2, 0.0))          # it moved as the new object does, and the near box not
+    assert not rejoined((2.5, 0.4))      # it moved nearly as the near box does: no clear evidence
+    assert not rejoined(None)            # nothing known of how it moved
+
+
 def _order_segmenter(monkeypatch, left):
     """A segmenter keeping one object, whose next fit asks for two (not on strong evidence)."""
     seg = OnlineSegmenter()

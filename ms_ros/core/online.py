@@ -64,6 +64,13 @@ _REJOIN_MARGIN = 1.1
 # Joint misfit (in noise units) of two track sets of one body: measured 0.5-0.9; two bodies
 # 1.0-1.5 over 6-7 frames (the margin tells those apart), 3.4 over 20.
 _REJOIN_MISFIT = 1.5
+# A new object is clearly a hidden one coming back, by image velocity, when every other object's
+# velocity is this many times farther from its own than the hidden one's last (plus the slack,
+# px/frame: the frame-to-frame jitter of a median step). The occlusion scene's far box coming
+# back after it was wholly hidden: 0.8-1.1 px/frame from its last velocity, 3.3-4.1 from the
+# near box's (feature tracks, seeds 42, 45, 47).
+_REJOIN_VELOCITY_MARGIN = 2.0
+_REJOIN_VELOCITY_SLACK = 1.0
 # Share of its most tracks an object needs in view for its image footprint to be remembered.
 _FOOTPRINT_SHARE = 0.8
 # Tracks an object needs over a span for its rotation over that span (C-K section 2.2).
@@ -623,6 +630,7 @@ class OnlineSegmenter:
         self._left_members = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64))
         self._vanished = {}                        # object id gone from the model -> frame it went
         self._footprint = {}                       # object id -> (lo, hi, image velocity, frame): _record_footprints
+        self._last_velocity = {}                   # object id -> its image velocity when last seen (px/frame)
         self._order_since = 0                      # frame of the first model
         self._fit_frame = 0                        # frame whose window the last adopted fit saw
         self._fits_since_order = 0                 # fits adopted since the first model
@@ -857,12 +865,17 @@ class OnlineSegmenter:
                 if n:
                     self._object_peak[obj] = max(self._object_peak.get(obj, 0), int(n))
             self._record_footprints(ids_sel, fitted_obj, sizes)
+            for obj, n in enumerate(sizes):
+                velocity = self._image_velocity(ids_sel[fitted_obj == obj]) if n else None
+                if velocity is not None:
+                    self._last_velocity[obj] = velocity
         # Only objects of the model are remembered (ids are never reused: the dict stays small).
         current = set(self._member_obj.tolist())
         self._object_peak = {o: n for o, n in self._object_peak.items() if o in current}
         # Objects gone from the model are remembered for F frames: one may come back (_rejoin_hidden).
         self._vanished.update({int(o): self._frames for o in before - current if o >= 0})
         self._footprint = {o: fp for o, fp in self._footprint.items() if o in current or o in self._vanished}
+        self._last_velocity = {o: v for o, v in self._last_velocity.items() if o in current or o in self._vanished}
         self._fit_frames = T
         k = int(np.unique(fitted_obj[fitted_obj >= 0]).size)
         n, last = self._agreeing_fits
@@ -892,7 +905,11 @@ class OnlineSegmenter:
         seen whole (_near_footprint) and the two move as one body and the new one as no other
         object of the fit (_shares_motion), or when the held tracks lie in the new object's
         affine subspace over the fit's frames (within assign_threshold times its own noise, as
-        a feature joins an object in _label).
+        a feature joins an object in _label). Where the two never were in view together (the
+        hidden one went wholly out of sight before the new tracks were born), or too briefly
+        for the subspaces to tell the new object from the others (within _REJOIN_MARGIN), an
+        image velocity clearly the hidden one's last and no other object's is the motion
+        evidence (_velocity_clear, _one_body_or_apart).
         """
         current = set(int(o) for o in fitted_obj[fitted_obj >= 0])
         self._vanished = {o: f for o, f in self._vanished.items()
@@ -913,7 +930,10 @@ class OnlineSegmenter:
                 held = held_ids[held_obj == old]
                 tracks = np.union1d(win_ids[remembered == old], held)
                 tracks = np.setdiff1d(tracks, group)
-                if ((self._near_footprint(group, old) and self._shares_motion(group, tracks, others))
+                near = self._near_footprint(group, old)
+                if ((near and (self._shares_motion(group, tracks, others)
+                               or (self._velocity_clear(group, old, others)
+                                   and self._one_body_or_apart(group, tracks))))
                         or (held.size and self._fits_subspace(group, held, T))):
                     fitted_obj[fitted_obj == new] = old
                     self.associator.rename(new, old)
@@ -921,6 +941,30 @@ class OnlineSegmenter:
                     hidden.remove(old)
                     break
         return fitted_obj
+
+    def _image_velocity(self, ids, frames=3):
+        """Median image step (px/frame, (2,)) of the tracks ids over the window's last `frames`
+        steps, None with fewer than _MIN_MEMBERS steps."""
+        X = self.window.trajectories(ids)[-frames - 1:]
+        steps = np.diff(X, axis=0).reshape(-1, 2)
+        steps = steps[np.isfinite(steps).all(axis=1)]
+        return np.median(steps, axis=0) if steps.shape[0] >= _MIN_MEMBERS else None
+
+    def _velocity_clear(self, group, old, others):
+        """Whether a new object (its tracks `group`) moves in the image clearly as the hidden
+        object `old` did when last seen and as no other object (the tracks `others`) does now:
+        every other's velocity _REJOIN_VELOCITY_MARGIN times farther from its own than old's,
+        plus _REJOIN_VELOCITY_SLACK px/frame. False without the velocities (too few steps)."""
+        v_old = self._last_velocity.get(old)
+        v_new = self._image_velocity(group)
+        if v_old is None or v_new is None:
+            return False
+        d_others = [float(np.linalg.norm(v_new - v)) for v in map(self._image_velocity, others)
+                    if v is not None]
+        if not d_others:
+            return False
+        d_old = float(np.linalg.norm(v_new - v_old))
+        return min(d_others) >= _REJOIN_VELOCITY_MARGIN * d_old + _REJOIN_VELOCITY_SLACK
 
     def _record_footprints(self, ids_sel, fitted_obj, sizes):
         """Remember, for each object of a fit with most of its tracks (_FOOTPRINT_SHARE of its
@@ -965,7 +1009,7 @@ class OnlineSegmenter:
         _joint_misfit within _REJOIN_MISFIT), and _REJOIN_MARGIN times better than a_ids
         with any of the track sets `others` over that span (over a few frames smooth motions
         look alike: a near tie is no evidence)."""
-        span = self._common_span(a_ids, b_ids)
+        span = self._common_span(a_ids, b_ids, most_of_a=True)
         if span is None:
             return False
         misfit = self._joint_misfit(a_ids, b_ids, span)
@@ -973,23 +1017,39 @@ class OnlineSegmenter:
             return False
         return all(_REJOIN_MARGIN * misfit <= self._joint_misfit(a_ids, c_ids, span) for c_ids in others)
 
-    def _common_span(self, a_ids, b_ids, window=None):
+    def _one_body_or_apart(self, a_ids, b_ids):
+        """Whether the tracks a_ids and b_ids lie in one 3-D affine subspace where both are in
+        view (_joint_misfit within _REJOIN_MISFIT over _common_span), or never were in view
+        together long enough to tell."""
+        span = self._common_span(a_ids, b_ids, most_of_a=True)
+        return span is None or self._joint_misfit(a_ids, b_ids, span) <= _REJOIN_MISFIT
+
+    def _common_span(self, a_ids, b_ids, window=None, most_of_a=False):
         """(first row, length) of the longest (then newest) span of the window (or of `window`, a
         SlidingWindow) where a_ids and b_ids each have _MIN_MEMBERS complete tracks; None if
-        shorter than _REJOIN_SPAN."""
+        shorter than _REJOIN_SPAN. most_of_a: the span where most of a_ids are complete (then
+        the longest, then the newest): a new object's oldest tracks may be a few of another
+        body's, taken into the new one's fit, and the longest span then sees only those."""
         if a_ids.size < _MIN_MEMBERS or b_ids.size < _MIN_MEMBERS:
             return None
         window = window or self.window
         seen = np.isfinite(window.trajectories(np.concatenate([a_ids, b_ids]))).all(axis=2)
         n, na = seen.shape[0], a_ids.size
         missing = np.vstack([np.zeros((1, seen.shape[1]), np.int64), np.cumsum(~seen, axis=0)])
+        best, best_key = None, None
         for length in range(n, _REJOIN_SPAN - 1, -1):
             # Row s: which tracks are complete over rows s .. s + length - 1 (every start at once).
             full = missing[length:] == missing[:-length]
-            ok = (full[:, :na].sum(axis=1) >= _MIN_MEMBERS) & (full[:, na:].sum(axis=1) >= _MIN_MEMBERS)
-            if ok.any():
+            n_a = full[:, :na].sum(axis=1)
+            ok = (n_a >= _MIN_MEMBERS) & (full[:, na:].sum(axis=1) >= _MIN_MEMBERS)
+            if not ok.any():
+                continue
+            if not most_of_a:
                 return int(np.flatnonzero(ok)[-1]), length
-        return None
+            start = int(np.flatnonzero(ok & (n_a == n_a[ok].max()))[-1])
+            if best_key is None or n_a[start] > best_key:
+                best, best_key = (start, length), int(n_a[start])
+        return best
 
     def _joint_misfit(self, a_ids, b_ids, span, window=None):
         """How far the complete tracks of a_ids and of b_ids over span (of the window, or of
