@@ -6,7 +6,7 @@ import pytest
 import threadpoolctl
 from scipy.spatial.transform import Rotation
 
-from ms_ros.core.pose_tracking import (RotationChains, newest_pose, shape_model,
+from ms_ros.core.pose_tracking import (MIRROR_TIE, RotationChains, rotation_gauge, newest_pose, shape_model,
                                       window_motion, window_sigma)
 from ms_ros.core.replay_scoring import rotation_angle_deg
 
@@ -81,6 +81,36 @@ def test_overlap_cost_prefers_the_window_whose_branch_the_published_rotations_fo
     # No common frames, no cost.
     assert chains.overlap_cost(3, 5000 + np.arange(30), same) is None
     assert chains.overlap_cost(7, stamps, same) is None
+
+
+def test_a_near_tie_of_the_depth_mirrors_is_broken_by_continuity():
+    # Published: a turn of 0.02 rad a frame out of the image plane. A window that fixes depth
+    # weakly sees that turn nearly as 0 (-0.001 a frame): both mirrors fit the published
+    # frames about as badly, the mirrored one a little better; its newest frame turns on.
+    Rx = lambda a: Rotation.from_rotvec([a, 0.0, 0.0]).as_matrix()  # noqa: E731
+    stamps = 1000 + np.arange(11)
+    chains = RotationChains(history=30)
+    for f in range(10):
+        chains.record(1, int(stamps[f]), Rx(0.02 * f))
+    R_w = np.stack([Rx(-0.001 * f) for f in range(10)] + [Rx(0.20)])
+    chain = chains._chains[1]
+    costs = {}
+    for mirror in (False, True):
+        Rm = D @ R_w[:10] @ D if mirror else R_w[:10]
+        G = rotation_gauge(Rm, np.stack(list(chain.values())), 'all')
+        costs[mirror] = float(np.sum((Rm @ G - np.stack(list(chain.values()))) ** 2))
+    assert costs[True] < costs[False] < MIRROR_TIE * costs[True]
+    R = chains.update(1, stamps, R_w)
+    # The plain branch continues the published turn (a 6.6 deg step, the gauge taking up the
+    # window's misfit); the mirrored one, cheaper by a little, would have stepped 16.9 deg.
+    assert rotation_angle_deg(R @ Rx(0.18).T) < 8.0
+    # Clearly apart, the cheaper mirror wins whatever its step.
+    chains = RotationChains(history=30)
+    for f in range(10):
+        chains.record(1, int(stamps[f]), Rx(0.02 * f))
+    R_w = np.stack([Rx(-0.02 * f) for f in range(10)] + [Rx(0.20)])
+    R = chains.update(1, stamps, R_w)
+    assert rotation_angle_deg(R @ Rx(0.18).T) > 15.0
 
 
 def test_undetermined_window_holds_the_last_rotation_and_history_is_bounded():

@@ -42,6 +42,12 @@ SCALE_STEP_STD = 0.01
 # a plane, posed without them (_plane_without_foreign_tracks).
 PLANE_OUTLIER_RATIO = 3.0
 PLANE_OUTLIERS = 2
+# Depth mirrors whose alignment costs onto the published rotations lie within this factor are
+# a tie, broken by the newest frame's continuity (RotationChains._alignment). Enter-leave
+# feature tracks, seed 48: the entering box, which turns little out of the image plane, had
+# its long fits' mirror costs within 0.56-0.71 of each other and the choice flipped every
+# other fit, each flip a 8-12 deg step where the box turns 0.3 a frame.
+MIRROR_TIE = 1.5
 # Published frames whose mean turn a frame an object keeps while no frame fixes its rotation
 # (RotationChains.update with extrapolate).
 EXTRAPOLATION_FRAMES = 10
@@ -213,15 +219,24 @@ class RotationChains:
         if common.size == 0:
             return None
         R_pub = np.stack(list(chain.values()))[in_pub]
+        last = next(reversed(chain.values()))
         Rw = R_w[in_win]
-        best = None
+        options = []
         for mirror in (False, True):
             Rm = _MIRROR @ Rw @ _MIRROR if mirror else Rw
             G = rotation_gauge(Rm, R_pub, anchor or self.anchor)
             cost = float(np.sum((Rm @ G - R_pub) ** 2))
-            if best is None or cost < best[0]:
-                best = (cost, G, mirror, common.size)
-        return best
+            newest = _nearest_rotation(((_MIRROR @ R_w[-1] @ _MIRROR if mirror else R_w[-1]) @ G)[None])[0]
+            step = float(Rotation.from_matrix(newest @ last.T).magnitude())
+            options.append((cost, G, mirror, common.size, step))
+        (plain, mirrored) = options
+        lo, hi = sorted((plain, mirrored), key=lambda o: o[0])
+        # Mirrors that fit the published frames nearly alike (a body that turns little out of
+        # the image plane fixes its depth sign weakly): the one that continues the published
+        # rotation at the newest frame, else the choice flips fit to fit and each flip jumps.
+        if hi[0] < MIRROR_TIE * lo[0]:
+            lo = min(options, key=lambda o: o[4])
+        return lo[:4]
 
     def overlap_cost(self, obj, stamps, R_w, anchor=None):
         """Mean squared misfit of window rotations R_w at stamps onto obj's published ones over
