@@ -128,7 +128,12 @@ def test_a_far_box_coming_back_from_behind_keeps_its_id(monkeypatch):
     # object in the fit, which moves with the far box's last tracks where it was (_rejoin_hidden).
     scores, _ = replay('occlusion', 23, frames=90, size=(640, 480))
     assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.02, scores['misclassification']
+    # Without the shared subspace, its image velocity alone brings it back (_velocity_clear);
+    # without either it gets a new id.
     monkeypatch.setattr(OnlineSegmenter, '_shares_motion', lambda self, *a, **k: False)
+    scores, _ = replay('occlusion', 23, frames=90, size=(640, 480))
+    assert scores['id_switches'] == 0
+    monkeypatch.setattr(OnlineSegmenter, '_velocity_clear', lambda self, *a, **k: False)
     scores, _ = replay('occlusion', 23, frames=90, size=(640, 480))
     assert scores['id_switches'] >= 1                        # measured: 1, the far box's new id
 
