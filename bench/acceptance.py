@@ -7,6 +7,11 @@ the segmenter alone) it writes the bag with ms-synth, replays it with `ms-replay
 on a private ROS domain, and prints mean misclassification, id switches per 100 label frames
 and the median 30-frame relative rotation error of each object (judged on the worst object:
 the target is on each object's pose); writes bench/acceptance.json.
+
+Each row also shows how many label frames were scored, the image -> labels latency p50, and
+a CPU probe timed just before the replay (a fixed single-threaded SVD loop, in ms): this
+machine's speed moves about 2x from minute to minute, and a run that fell behind the camera
+(few frames, latency of several frames) tells of the machine as much as of the code.
 """
 import argparse
 import json
@@ -15,6 +20,10 @@ import pathlib
 import subprocess
 import sys
 import tempfile
+import time
+
+import numpy as np
+import threadpoolctl
 
 BIN = pathlib.Path(sys.executable).parent
 TARGETS = {'misclassification': 0.03, 'switches_per_100': 1.0, 'pose_deg': 3.0}
@@ -28,12 +37,23 @@ def scenes():
     return [(name, camera.strip('[]')) for name, camera, _ in rows]
 
 
+def cpu_probe():
+    """Milliseconds of a fixed single-threaded workload (20 SVDs of a 200 x 200 matrix)."""
+    a = np.random.default_rng(0).random((200, 200))
+    with threadpoolctl.threadpool_limits(1):
+        t = time.perf_counter()
+        for _ in range(20):
+            np.linalg.svd(a)
+        return 1e3 * (time.perf_counter() - t)
+
+
 def run_one(scene, camera, seed, kind, rate, workdir, domain):
     bag = workdir / f'{scene}_{seed}_{kind}'
     cmd = [BIN / 'ms-synth', scene, '--seed', str(seed), '--out', str(bag), '--force']
     if kind == 'features':
         cmd.append('--features')
     subprocess.run(cmd, check=True, capture_output=True)
+    probe = cpu_probe()
     res = subprocess.run([BIN / 'ms-replay', str(bag), '--rate', str(rate), '--json',
                           '--domain-id', str(domain), '--out', str(bag) + '_replay'],
                          capture_output=True, text=True)
@@ -49,7 +69,8 @@ def run_one(scene, camera, seed, kind, rate, workdir, domain):
            'id_switches': report.get('id_switches'), 'frames_scored': frames,
            'switches_per_100': 100.0 * (report.get('id_switches') or 0) / max(frames, 1),
            'pose_deg': pose, 'pose_deg_per_object': per_object,
-           'pose_deg_all_objects': pose_report.get('median'), 'latency_ms': report.get('latency_ms')}
+           'pose_deg_all_objects': pose_report.get('median'), 'latency_ms': report.get('latency_ms'),
+           'cpu_probe_ms': probe}
     row['pass'] = (row['misclassification'] is not None
                    and row['misclassification'] <= TARGETS['misclassification']
                    and row['switches_per_100'] <= TARGETS['switches_per_100']
@@ -80,9 +101,12 @@ def main(argv=None):
                         continue
                     pose = ('n/a' if row['pose_deg'] is None else
                             '/'.join(f'{p:.1f}' for p in row['pose_deg_per_object']))
+                    p50 = (row['latency_ms'] or {}).get('p50')
                     print(f'{scene:20s} {kind:8s} seed {seed:3d}  mis {100 * row["misclassification"]:6.2f} %'
                           f'  switches/100 {row["switches_per_100"]:5.2f}  pose per object {pose:>16s} deg'
-                          f'  {"pass" if row["pass"] else "FAIL"}', flush=True)
+                          f'  {"pass" if row["pass"] else "FAIL"}  frames {row["frames_scored"]:3d}'
+                          f'  latency p50 {p50 if p50 is None else round(p50):>5} ms'
+                          f'  probe {row["cpu_probe_ms"]:4.0f} ms', flush=True)
     passed = sum(1 for r in rows if r.get('pass'))
     print(f'{passed}/{len(rows)} pass')
     pathlib.Path(args.out).write_text(json.dumps({'targets': TARGETS, 'rate': args.rate, 'rows': rows}, indent=1))
