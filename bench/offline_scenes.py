@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/offline_scenes.py [--seeds 1 2 3 4 5 6 7 8 9 11] [--scenes NAME ...]
                                              [--images] [--param NAME=VALUE ...]
-                                             [--tracker NAME=VALUE ...]
+                                             [--tracker NAME=VALUE ...] [--fit-lag N]
 
 The acceptance run (bench/acceptance.py) replays bags in real time through the nodes, and its
 numbers move by a few runs out of 32 from one run to the next with the machine's load. This
@@ -11,8 +11,10 @@ the segmenter in line (fits in line, no DDS, no clock), so the same code gives t
 numbers, and many seeds take minutes: the check to run before and after a change. --images
 renders each frame and tracks it with the KLT tracker instead (the image bags' pipeline, truth
 from the id mask), about three times slower: the rod of planar-linear and enter-leave's model
-order behave differently on KLT tracks. Judged on the acceptance targets; writes
-bench/offline_scenes.json.
+order behave differently on KLT tracks. --fit-lag N models real time without its noise: each
+batch fit runs beside the frames and is adopted exactly N frames after the frame whose window
+it saw (on two cores at 30 Hz a fit lands every 2-3 frames), where in line every frame has its
+own. Judged on the acceptance targets; writes bench/offline_scenes.json.
 """
 import argparse
 import json
@@ -31,13 +33,33 @@ TARGETS = {'misclassification': 0.03, 'switches_per_100': 1.0, 'pose_deg': 3.0}
 FRAME_NS = 33_333_333
 
 
-def run_scene(name, seed, frames=90, params=None, images=False, tracker=None):
+class LaggedFitSegmenter(OnlineSegmenter):
+    """An OnlineSegmenter whose background fit (a thread) is adopted exactly `fit_lag` frames
+    after it was started, whatever the fit took: the timing of real time, made repeatable."""
+
+    def __init__(self, fit_lag, **kwargs):
+        super().__init__(background='thread', **kwargs)
+        self.fit_lag = int(fit_lag)
+
+    def _collect(self, wait=False):
+        if self._pending is None:
+            return False
+        started = self._pending[1][5]        # the frame whose window the fit saw (_segment's meta)
+        if self._frames - started < self.fit_lag:
+            return False
+        return super()._collect(wait=True)
+
+
+def run_scene(name, seed, frames=90, params=None, images=False, tracker=None, fit_lag=0):
     """Scores of one scene and seed (score_replay), with the camera model judged on; params:
     OnlineSegmenter keyword arguments; images: through the KLT tracker, made with the keyword
-    arguments `tracker`."""
+    arguments `tracker`; fit_lag > 0: fits adopted that many frames late (LaggedFitSegmenter)."""
     scene = build_scene(name, seed=seed)
     camera = {'pinhole': 'perspective'}.get(scene.camera.model, scene.camera.model)
-    seg = OnlineSegmenter(background='off', camera_model=camera, **(params or {}))
+    if fit_lag > 0:
+        seg = LaggedFitSegmenter(fit_lag, camera_model=camera, **(params or {}))
+    else:
+        seg = OnlineSegmenter(background='off', camera_model=camera, **(params or {}))
     out = []
     source = klt_frames(scene, frames, **(tracker or {})) if images else feature_frames(scene, frames)
     for k, (ids, u, v, sigma, labels) in enumerate(source):
@@ -47,6 +69,7 @@ def run_scene(name, seed, frames=90, params=None, images=False, tracker=None):
         truth = dict(zip(ids.tolist(), labels.tolist()))
         out.append(ReplayFrame((k + 1) * FRAME_NS, res.labels, np.array([truth[i] for i in res.ids.tolist()]),
                                dict(zip(res.object_ids.tolist(), res.rotations)), scene.poses(k)[0]))
+    seg.close()
     return score_replay(out), camera
 
 
@@ -56,6 +79,8 @@ def main(argv=None):
     ap.add_argument('--scenes', nargs='+', default=list(SCENES), choices=list(SCENES))
     ap.add_argument('--out', default=str(pathlib.Path(__file__).with_name('offline_scenes.json')))
     ap.add_argument('--images', action='store_true', help='render the frames and track them with KLT')
+    ap.add_argument('--fit-lag', type=int, default=0, metavar='N',
+                    help='adopt each batch fit N frames after the frame it saw (real-time timing); 0 = in line')
     ap.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
                     help='an OnlineSegmenter argument for an A/B run (VALUE read as YAML), repeatable')
     ap.add_argument('--tracker', action='append', default=[], metavar='NAME=VALUE',
@@ -76,7 +101,8 @@ def main(argv=None):
     rows = []
     for name in args.scenes:
         for seed in args.seeds:
-            s, camera = run_scene(name, seed, params=params, images=args.images, tracker=tracker)
+            s, camera = run_scene(name, seed, params=params, images=args.images, tracker=tracker,
+                                  fit_lag=args.fit_lag)
             per_object = [o['median'] for o in s['pose_error_deg']['per_object']]
             pose = max(per_object) if per_object else None
             row = {'scene': name, 'seed': seed, 'camera': camera, 'misclassification': s['misclassification'],
