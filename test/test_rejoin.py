@@ -121,20 +121,44 @@ def test_an_object_wholly_hidden_comes_back_on_its_image_velocity():
     ids_sel = np.concatenate([new, near])
     assert _window_with(tracks)._common_span(new, old) is None
 
-    def rejoined(last_velocity):
+    def rejoined(last_velocity, gone_in_this_fit=False):
         seg = _window_with(tracks)
         here = seg.window.trajectories(new)[-1]
         seg.associator.update(np.concatenate([old, near]), np.repeat([0, 1], [20, 40]))
         fitted = seg.associator.update(ids_sel, np.repeat([0, 1], [20, 40]))
-        seg._vanished = {0: seg._frames - 10}
+        # Gone from the model 10 frames ago, or in this very fit (still in the model before it).
+        seg._vanished = {} if gone_in_this_fit else {0: seg._frames - 10}
         seg._footprint = {0: (here.min(axis=0), here.max(axis=0), np.zeros(2), seg._frames - 20)}
         seg._last_velocity = {} if last_velocity is None else {0: np.asarray(last_velocity, float)}
-        out = seg._rejoin_hidden(ids_sel, fitted, {1}, np.zeros(0, np.int64), np.zeros(0, np.int64), 10)
+        before = {0, 1} if gone_in_this_fit else {1}
+        out = seg._rejoin_hidden(ids_sel, fitted, before, np.zeros(0, np.int64), np.zeros(0, np.int64), 10)
         return out[:20].tolist() == [0] * 20
 
     assert rejoined((0.2, 0.0))          # it moved as the new object does, and the near box not
+    assert rejoined((0.2, 0.0), gone_in_this_fit=True)
     assert not rejoined((2.5, 0.4))      # it moved nearly as the near box does: no clear evidence
     assert not rejoined(None)            # nothing known of how it moved
+
+
+def test_a_short_track_moving_unlike_an_object_does_not_join_it():
+    # The near box moves 3 px a frame, turning slowly; tracks of the far box, uncovered 4
+    # frames ago, 0.2 px a frame.
+    tracks = _occlusion_window()
+    tracks[100] = (tracks[100][0], F - 4, F - 1)
+    slow = _body_tracks(np.random.default_rng(5), 40, F, np.array([0.003, -0.002, 0.001]), (3.0, 0.5), (200, 260))
+    tracks[1000] = (slow, 0, F - 1)
+    seg = _window_with(tracks)
+    near = seg.window.ids >= 1000
+    X = seg.window.X
+    cols_near = np.flatnonzero(near)
+    young_far = np.flatnonzero((seg.window.ids >= 100) & (seg.window.ids < 1000))
+    assert not seg._moves_as(X, young_far, [cols_near]).any()
+    assert seg._moves_as(X, cols_near, [cols_near]).all()
+    # Too few members to know how the object moves: no veto. A box turning fast (0.03 rad a
+    # frame, 3.6 px a frame across its 120 px) moves its own points apart: no veto either.
+    assert seg._moves_as(X, young_far, [cols_near[:3]]).all()
+    fast = _window_with(_occlusion_window() | {100: (tracks[100][0], F - 4, F - 1)})
+    assert fast._moves_as(fast.window.X, young_far, [cols_near]).all()
 
 
 def _order_segmenter(monkeypatch, left):

@@ -220,6 +220,12 @@ def test_a_split_of_the_box_still_in_view_is_not_taken_for_the_one_that_left(mon
     # 19's), where the staying box splits: with it, it does not (0.35 %, no switch).
     scores, _ = replay_images('enter-leave', 20, tracker=UNRETIRED_TRACKS)
     assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.015, scores['misclassification']
+    # With the rejoin of an object gone in this very fit (_rejoin_hidden) even the forced
+    # return below makes no switch; without the rejoin, _returning alone keeps the split from
+    # passing as the leaving box back.
+    monkeypatch.setattr(OnlineSegmenter, '_rejoin_hidden', lambda self, ids_sel, fitted_obj, *a: fitted_obj)
+    scores, _ = replay_images('enter-leave', 20, tracker=UNRETIRED_TRACKS)
+    assert scores['id_switches'] == 0
     monkeypatch.setattr(OnlineSegmenter, '_returning', lambda self, feature_ids, labels: True)
     scores, _ = replay_images('enter-leave', 20, tracker=UNRETIRED_TRACKS)
     assert scores['id_switches'] >= 1

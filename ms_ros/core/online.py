@@ -71,6 +71,10 @@ _REJOIN_MISFIT = 1.5
 # near box's (feature tracks, seeds 42, 45, 47).
 _REJOIN_VELOCITY_MARGIN = 2.0
 _REJOIN_VELOCITY_SLACK = 1.0
+# A track joins an object between fits only if its image velocity is within this factor of the
+# object's members' spread about their median, plus the slack (px/frame) (_moves_as).
+_VELOCITY_GATE_FACTOR = 2.0
+_VELOCITY_GATE_SLACK = 1.0
 # Share of its most tracks an object needs in view for its image footprint to be remembered.
 _FOOTPRINT_SHARE = 0.8
 # Tracks an object needs over a span for its rotation over that span (C-K section 2.2).
@@ -914,7 +918,9 @@ class OnlineSegmenter:
         current = set(int(o) for o in fitted_obj[fitted_obj >= 0])
         self._vanished = {o: f for o, f in self._vanished.items()
                           if self._frames - f <= self.F and o not in current}
-        hidden = sorted(set(int(h) for h in held_obj[held_obj >= 0]) | set(self._vanished))
+        # (Also one gone from the model in this very fit: its tracks left the fit's span.)
+        gone_now = set(int(o) for o in before if o >= 0) - current
+        hidden = sorted(set(int(h) for h in held_obj[held_obj >= 0]) | set(self._vanished) | gone_now)
         new_objs = [o for o in sorted(current) if o not in before]
         if not hidden or not new_objs:
             return fitted_obj
@@ -1404,11 +1410,42 @@ class OnlineSegmenter:
         e2 = _subspace_residuals(W, lengths, cols[todo], [bases[o] for o in objs])
         noise = np.array([bases[o][2] for o in objs])
         rms = np.sqrt(e2 / (2 * lengths)[None, :]) / noise[:, None]
+        rms[~self._moves_as(X, cols[todo], [bases[o][3] for o in objs])] = np.inf
         best = rms.argmin(axis=0)
         accept = rms[best, np.arange(todo.size)] <= self.assign_threshold
         labels = labels.copy()
         labels[todo[accept]] = objs[best[accept]]
         return labels, bases, W
+
+    def _moves_as(self, X, cols, member_cols, steps=3):
+        """(objects, features) whether each feature (window column cols) moves in the image as
+        each object's members (member_cols) do over the last `steps` frames: its mean step
+        within _VELOCITY_GATE_FACTOR times the members' 90th-percentile spread about their
+        median step, plus _VELOCITY_GATE_SLACK px/frame (True where either is unknown).
+
+        A track a few frames long has few rows for the subspace test, and one object's 3-D
+        affine subspace over 3-5 frames takes in nearly any track that moves linearly: the far
+        box's tracks coming out from behind the near one (0.3 px/frame against 4) passed as the
+        near box's. Left unassigned, they soon form an object of the fit, which takes the far
+        box's id back (_rejoin_hidden). Occlusion feature tracks, seeds 41, 42, 45: 1.94 /
+        1.83 / 1.86 -> 0.78 / 1.40 / 0.83 %; with fits landing 3 frames late (real time's
+        cadence, bench/offline_scenes.py --fit-lag 3) 41 and 42 3.39 / 2.81 % and a switch ->
+        1.33 / 2.73 %, none."""
+        step = np.diff(X[-steps - 1:], axis=0)                    # (steps, N, 2)
+        seen = np.isfinite(step).all(axis=2)
+        n = seen.sum(axis=0)
+        with np.errstate(invalid='ignore'):
+            v = np.where(seen[..., None], step, 0.0).sum(axis=0) / n[:, None]
+        out = np.ones((len(member_cols), cols.size), bool)
+        for j, members in enumerate(member_cols):
+            vm = v[members][n[members] > 0]
+            if vm.shape[0] < _MIN_MEMBERS:
+                continue
+            centre = np.median(vm, axis=0)
+            spread = np.percentile(np.linalg.norm(vm - centre, axis=1), 90)
+            dist = np.linalg.norm(v[cols] - centre, axis=1)
+            out[j] = ~(dist > _VELOCITY_GATE_FACTOR * spread + _VELOCITY_GATE_SLACK)
+        return out
 
     def _label_young(self, labels, cur_run, check, W, cols, bases):
         """Labels of features too young for the subspace test: the object most probable given
