@@ -219,24 +219,26 @@ class RotationChains:
         if common.size == 0:
             return None
         R_pub = np.stack(list(chain.values()))[in_pub]
-        last = next(reversed(chain.values()))
         Rw = R_w[in_win]
         options = []
         for mirror in (False, True):
             Rm = _MIRROR @ Rw @ _MIRROR if mirror else Rw
             G = rotation_gauge(Rm, R_pub, anchor or self.anchor)
-            cost = float(np.sum((Rm @ G - R_pub) ** 2))
-            newest = _nearest_rotation(((_MIRROR @ R_w[-1] @ _MIRROR if mirror else R_w[-1]) @ G)[None])[0]
-            step = float(Rotation.from_matrix(newest @ last.T).magnitude())
-            options.append((cost, G, mirror, common.size, step))
-        (plain, mirrored) = options
-        lo, hi = sorted((plain, mirrored), key=lambda o: o[0])
-        # Mirrors that fit the published frames nearly alike (a body that turns little out of
-        # the image plane fixes its depth sign weakly): the one that continues the published
-        # rotation at the newest frame, else the choice flips fit to fit and each flip jumps.
+            options.append((float(np.sum((Rm @ G - R_pub) ** 2)), G, mirror, common.size))
+        lo, hi = sorted(options, key=lambda o: o[0])
         if hi[0] < MIRROR_TIE * lo[0]:
-            lo = min(options, key=lambda o: o[4])
-        return lo[:4]
+            # Mirrors that fit the published frames nearly alike (a body that turns little out
+            # of the image plane fixes its depth sign weakly): the one that continues the
+            # published rotation at the newest frame, else the choice flips fit to fit and each
+            # flip jumps.
+            last = next(reversed(chain.values()))
+
+            def step(option):
+                _, G, mirror, _ = option
+                newest = _nearest_rotation(((_MIRROR @ R_w[-1] @ _MIRROR if mirror else R_w[-1]) @ G)[None])[0]
+                return Rotation.from_matrix(newest @ last.T).magnitude()
+            lo = min(options, key=step)
+        return lo
 
     def overlap_cost(self, obj, stamps, R_w, anchor=None):
         """Mean squared misfit of window rotations R_w at stamps onto obj's published ones over
