@@ -11,6 +11,7 @@ tracker_node:
     publish_debug_image: false
     debug_image_topic: /tracker/image
     diagnostics_period: 1.0               # s
+    opencv_threads: 1                     # OpenCV threads of the process (1 spends the least CPU)
     # KLT (ms_ros/tracking/klt.py)
     max_features: 300
     min_features: 285                     # re-detect corners below this many tracks (small batches keep the window long)

@@ -130,6 +130,21 @@ def test_invalid_parameters_are_rejected(ctx):
     node.destroy_node()
 
 
+def test_opencv_threads_sets_the_process_pool(ctx):
+    before = cv2.getNumThreads()
+    try:
+        node = TrackerNode(context=ctx, node_name='t3', parameter_overrides=[
+            Parameter('opencv_threads', value=2)])
+        assert cv2.getNumThreads() == 2
+        node.destroy_node()
+        node = TrackerNode(context=ctx, node_name='t4')
+        assert cv2.getNumThreads() == 1          # the default
+        assert not node.set_parameters([Parameter('opencv_threads', value=3)])[0].successful  # read-only
+        node.destroy_node()
+    finally:
+        cv2.setNumThreads(before)
+
+
 def test_config_file_holds_the_defaults_and_loads(repo_root):
     import yaml
     path = repo_root / 'config' / 'tracker_node.yaml'

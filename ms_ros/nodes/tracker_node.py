@@ -2,6 +2,7 @@
 import sys
 import time
 
+import cv2
 import rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -43,6 +44,8 @@ PARAMS = (
     Param('debug_image_topic', '/tracker/image', 'debug image output (bgr8)', read_only=True),
     Param('diagnostics_period', 1.0, 'seconds between /diagnostics messages', range=(0.05, 3600.0),
           read_only=True),
+    Param('opencv_threads', 1, 'OpenCV worker threads of this process (1: a second thread costs '
+          'more CPU than it saves on a busy 2-core machine)', range=(1, 64), read_only=True),
     # KLT (ms_ros/tracking/klt.py); these may change at runtime.
     Param('max_features', 300, 'features kept per frame', range=(1, 100000)),
     Param('min_features', 285, 're-detect corners when fewer tracks survive', range=(0, 100000)),
@@ -99,6 +102,10 @@ class TrackerNode(Node):
         problem = _check_combination(p)
         if problem:
             raise ValueError(f'bad parameter: {problem}')
+        # Process-wide. With OpenCV's default of one thread per core the tracker took 25 ms of
+        # CPU a frame for 13.5 ms of wall time (16 ms with one thread, occlusion 42): on two cores
+        # shared with the segmenter that extra CPU is what made image replays fall behind.
+        cv2.setNumThreads(p['opencv_threads'])
         self.tracker = KLTTracker(**{k: p[k] for k in _KLT_PARAMS})
         add_validation(self, PARAMS, self._reconfigure)
         self.problems = ProblemLog(self.get_logger())
@@ -191,7 +198,6 @@ class TrackerNode(Node):
         self.meter.add(time.perf_counter() - t0)
 
     def _debug_image(self, gray, feats, header):
-        import cv2
         img = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
         for f in feats:
             colour = tuple(int(c) for c in object_colour_bgr8(int(f['id']) % 64))
