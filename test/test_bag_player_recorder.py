@@ -216,6 +216,42 @@ def test_real_time_player_sleeps_until_each_message_is_due(ctx, tmp_path):
     player.destroy_node()
 
 
+def test_a_spurious_timer_call_leaves_the_wait_alone(ctx, tmp_path):
+    """A second timer callback before the next message is due (rclpy's EventsExecutor makes them)
+    neither publishes nor resets the timer: each reset fed another spurious call, and the player
+    spun in that loop for the rest of the bag."""
+    player, ex = _real_time_player(ctx, tmp_path)
+
+    class CountingTimer:
+        def __init__(self, timer):
+            self.timer, self.resets = timer, 0
+
+        def reset(self):
+            self.resets += 1
+            self.timer.reset()
+
+        def __getattr__(self, name):
+            return getattr(self.timer, name)
+
+        def __setattr__(self, name, value):
+            if name in ('timer', 'resets'):
+                object.__setattr__(self, name, value)
+            else:
+                setattr(self.timer, name, value)
+
+    timer = player._timer = CountingTimer(player._timer)
+    player.start()                        # the first frame goes out; the timer waits for the next
+    assert timer.resets == 1 and player.frames == 1
+    published = player.messages_published
+    for _ in range(5):
+        player._on_timer()                # spurious: nothing is due yet
+    assert player.messages_published == published and timer.resets == 1
+    assert 0.03 < timer.time_until_next_call() * 1e-9 <= 0.05
+    assert _spin_until(ex, lambda: player.done)
+    assert player.frames == N_FRAMES
+    player.destroy_node()
+
+
 def test_in_flight_window_and_timeout(ctx, tmp_path):
     """max_in_flight frames go out ahead; an unanswered frame is given up after ack_timeout."""
     src = tmp_path / 'src'

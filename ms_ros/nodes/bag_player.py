@@ -242,19 +242,33 @@ class BagPlayer(Node):
         return stamp
 
     def _play_due(self):
-        now = time.monotonic()
         while (item := self._next()) is not None:
             if self._bag0 is None:
                 self._bag0 = item[2]
-            wait = (item[2] - self._bag0) * 1e-9 / self.rate - (now - self._wall0)
+            # The clock read anew per message: publishing a frame takes a millisecond or so.
+            wait = (item[2] - self._bag0) * 1e-9 / self.rate - (time.monotonic() - self._wall0)
             if wait > _EARLY_S:
                 # Sleep until this message is due: a fast polling timer would cost the
                 # pipeline a wait-set rebuild every few milliseconds, for nothing.
-                self._timer.timer_period_ns = int(wait * 1e9)
-                self._timer.reset()
+                self._sleep_until_due(int(wait * 1e9))
                 return
             self._emit(item)
         self._finish()
+
+    def _sleep_until_due(self, wait_ns):
+        """Set the timer to fire in wait_ns, unless it already fires then.
+
+        rclpy's EventsExecutor (Jazzy) sometimes runs a timer callback again right after it was
+        reset; each reset then queued the next run, and the player spun in that loop for the
+        rest of the bag: 2,800-35,000 calls of _play_due for the 90 frames of transparent 46
+        (110-170 when it did not happen), the GIL of the whole replay taken from the tracker.
+        A spurious call now finds the timer already due for this message and leaves it alone.
+        """
+        until = self._timer.time_until_next_call()
+        if until is not None and abs(until - wait_ns) <= _EARLY_S * 1e9:
+            return
+        self._timer.timer_period_ns = wait_ns
+        self._timer.reset()
 
     def _pump(self):
         """Rate 0: publish frame by frame while fewer than max_in_flight await acknowledgement."""
