@@ -169,16 +169,24 @@ def bench_tracker(repeats):
     frames = [np.ascontiguousarray(base[100 + 2 * i:580 + 2 * i, 100 + 3 * i:740 + 3 * i])
               for i in range(60)]
     out = {}
-    for n in (300, 1000):
-        tracker = KLTTracker(max_features=n)
-        tracker.step(frames[0])
-        t0 = time.perf_counter()
-        counts = []
-        for f in frames[1:]:
-            counts.append(len(tracker.step(f)))
-        dt = time.perf_counter() - t0
-        out[n] = {'fps': (len(frames) - 1) / dt, 'mean_features': float(np.mean(counts))}
+    # One OpenCV thread, as tracker_node runs it (its opencv_threads parameter).
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        for n in (300, 1000):
+            out[n] = _tracker_fps(KLTTracker(max_features=n), frames)
+    finally:
+        cv2.setNumThreads(threads)
     return out
+
+
+def _tracker_fps(tracker, frames):
+    """{'fps', 'mean_features'} of tracker over frames (the first one starts the tracks)."""
+    tracker.step(frames[0])
+    t0 = time.perf_counter()
+    counts = [len(tracker.step(f)) for f in frames[1:]]
+    dt = time.perf_counter() - t0
+    return {'fps': (len(frames) - 1) / dt, 'mean_features': float(np.mean(counts))}
 
 
 def bench_online(repeats, n_features=300, frames=120):
