@@ -3,6 +3,7 @@
     .venv/bin/python bench/offline_scenes.py [--seeds 1 2 3 4 5 6 7 8 9 11] [--scenes NAME ...]
                                              [--images] [--param NAME=VALUE ...]
                                              [--tracker NAME=VALUE ...] [--fit-lag N]
+                                             [--drop runs:A-B,C-D | --drop random:P]
 
 The acceptance run (bench/acceptance.py) replays bags in real time through the nodes, and its
 numbers move by a few runs out of 32 from one run to the next with the machine's load. This
@@ -14,7 +15,9 @@ from the id mask), about three times slower: the rod of planar-linear and enter-
 order behave differently on KLT tracks. --fit-lag N models real time without its noise: each
 batch fit runs beside the frames and is adopted exactly N frames after the frame whose window
 it saw (on two cores at 30 Hz a fit lands every 2-3 frames), where in line every frame has its
-own. Judged on the acceptance targets; writes bench/offline_scenes.json.
+own. --drop loses frames before the tracker (and the segmenter), as a stream does when its
+consumer falls behind: runs of frames (runs:30-39,55-64) or each frame with a probability
+(random:0.3). Judged on the acceptance targets; writes bench/offline_scenes.json.
 """
 import argparse
 import json
@@ -50,19 +53,42 @@ class LaggedFitSegmenter(OnlineSegmenter):
         return super()._collect(wait=True)
 
 
-def run_scene(name, seed, frames=90, params=None, images=False, tracker=None, fit_lag=0):
+def dropped_frames(spec, seed):
+    """keep(k) of a --drop spec: 'runs:A-B,C-D' drops frames A..B and C..D (inclusive),
+    'random:P' each frame from the 15th on with probability P (seeded by the scene's seed);
+    None for no spec."""
+    if not spec:
+        return None
+    kind, _, arg = spec.partition(':')
+    if kind == 'runs':
+        runs = [tuple(int(x) for x in r.split('-')) for r in arg.split(',') if r]
+        return lambda k: not any(a <= k <= b for a, b in runs)
+    if kind == 'random':
+        p = float(arg)
+        lost = np.random.default_rng([seed, 0xD20F]).random(10_000) < p
+        return lambda k: k < 15 or not lost[k]
+    raise ValueError(f"--drop wants runs:A-B,... or random:P, got {spec!r}")
+
+
+def run_scene(name, seed, frames=90, params=None, images=False, tracker=None, fit_lag=0, drop=None):
     """Scores of one scene and seed (score_replay), with the camera model judged on; params:
     OnlineSegmenter keyword arguments; images: through the KLT tracker, made with the keyword
-    arguments `tracker`; fit_lag > 0: fits adopted that many frames late (LaggedFitSegmenter)."""
+    arguments `tracker`; fit_lag > 0: fits adopted that many frames late (LaggedFitSegmenter);
+    drop: a --drop spec (dropped_frames), frames lost before the tracker."""
     scene = build_scene(name, seed=seed)
+    keep = dropped_frames(drop, seed)
     camera = {'pinhole': 'perspective'}.get(scene.camera.model, scene.camera.model)
     if fit_lag > 0:
         seg = LaggedFitSegmenter(fit_lag, camera_model=camera, **(params or {}))
     else:
         seg = OnlineSegmenter(background='off', camera_model=camera, **(params or {}))
     out = []
-    source = klt_frames(scene, frames, **(tracker or {})) if images else feature_frames(scene, frames)
-    for k, (ids, u, v, sigma, labels) in enumerate(source):
+    source = (klt_frames(scene, frames, keep=keep, **(tracker or {})) if images
+              else feature_frames(scene, frames))
+    for k, item in enumerate(source):
+        if item is None or (keep is not None and not keep(k)):
+            continue
+        ids, u, v, sigma, labels = item
         res = seg.process(ids, u, v, sigma, stamp=(k + 1) * FRAME_NS)
         if res is None:
             continue
@@ -81,6 +107,8 @@ def main(argv=None):
     ap.add_argument('--images', action='store_true', help='render the frames and track them with KLT')
     ap.add_argument('--fit-lag', type=int, default=0, metavar='N',
                     help='adopt each batch fit N frames after the frame it saw (real-time timing); 0 = in line')
+    ap.add_argument('--drop', metavar='SPEC',
+                    help='frames lost before the tracker: runs:A-B,C-D or random:P (a stream that drops frames)')
     ap.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
                     help='an OnlineSegmenter argument for an A/B run (VALUE read as YAML), repeatable')
     ap.add_argument('--tracker', action='append', default=[], metavar='NAME=VALUE',
@@ -102,7 +130,7 @@ def main(argv=None):
     for name in args.scenes:
         for seed in args.seeds:
             s, camera = run_scene(name, seed, params=params, images=args.images, tracker=tracker,
-                                  fit_lag=args.fit_lag)
+                                  fit_lag=args.fit_lag, drop=args.drop)
             per_object = [o['median'] for o in s['pose_error_deg']['per_object']]
             pose = max(per_object) if per_object else None
             row = {'scene': name, 'seed': seed, 'camera': camera, 'misclassification': s['misclassification'],
@@ -121,7 +149,8 @@ def main(argv=None):
     passed = sum(r['pass'] for r in rows)
     print(f'{passed}/{len(rows)} pass')
     pathlib.Path(args.out).write_text(json.dumps({'targets': TARGETS, 'params': params, 'tracker': tracker,
-                                                  'images': args.images, 'rows': rows}, indent=1))
+                                                  'images': args.images, 'drop': args.drop, 'rows': rows},
+                                                 indent=1))
 
 
 if __name__ == '__main__':

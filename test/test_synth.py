@@ -340,3 +340,18 @@ def test_boxes_start_turned_to_show_more_than_one_face(name):
     rng = np.random.default_rng(0)
     frontal = np.mean([np.abs(random_rotation(rng)[2]).max() > cos30 for _ in range(2000)])
     assert 0.2 < frontal < 0.5, frontal
+
+
+def test_klt_frames_skip_dropped_frames_before_the_tracker():
+    """keep(k) False: no render, no tracking, None in the frame's place; the tracker's next
+    frame then spans the gap (a stream that lost frames)."""
+    from ms_ros.synth.frames import klt_frames
+    from ms_ros.synth.scenes import build_scene
+    scene = build_scene('two-bodies', seed=3)
+    full = list(klt_frames(scene, 6))
+    gap = list(klt_frames(scene, 6, keep=lambda k: k not in (2, 3)))
+    assert [f is None for f in gap] == [False, False, True, True, False, False]
+    np.testing.assert_array_equal(gap[1][0], full[1][0])       # same tracks up to the gap
+    # Across the gap the tracks moved two frames' worth at once and most survive it.
+    common = np.intersect1d(gap[4][0], gap[1][0])
+    assert common.size >= 0.8 * gap[1][0].size

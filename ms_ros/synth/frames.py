@@ -20,11 +20,15 @@ def feature_frames(scene, frames):
         yield np.asarray(ids, np.int64), uv[:, 0], uv[:, 1], sigma, np.asarray(labels)
 
 
-def klt_frames(scene, frames, **tracker_args):
+def klt_frames(scene, frames, keep=None, **tracker_args):
     """The KLT tracker's features on the rendered frames, truth from the id mask; tracker_args:
-    KLTTracker keyword arguments."""
+    KLTTracker keyword arguments. keep(k) False: frame k is dropped before the tracker (a
+    camera stream that loses frames), and None is yielded in its place."""
     tracker = KLTTracker(**tracker_args)
     for k in range(frames):
+        if keep is not None and not keep(k):
+            yield None
+            continue
         image, mask = scene.render(k)
         f = tracker.step(to_gray8(image, scene.encoding))
         u, v = f['u'].astype(float), f['v'].astype(float)
