@@ -84,9 +84,9 @@ def run_scene(name, seed, frames=90, params=None, images=False, tracker=None, fi
         seg = OnlineSegmenter(background='off', camera_model=camera, **(params or {}))
     out = []
     source = (klt_frames(scene, frames, keep=keep, **(tracker or {})) if images
-              else feature_frames(scene, frames))
+              else feature_frames(scene, frames, keep=keep))
     for k, item in enumerate(source):
-        if item is None or (keep is not None and not keep(k)):
+        if item is None:                     # lost before the tracker (--drop)
             continue
         ids, u, v, sigma, labels = item
         res = seg.process(ids, u, v, sigma, stamp=(k + 1) * FRAME_NS)

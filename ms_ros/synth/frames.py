@@ -12,11 +12,15 @@ from ms_ros.tracking.klt import KLTTracker
 from msg_conversions.image import to_gray8
 
 
-def feature_frames(scene, frames):
-    """The ideal tracker's features (ms-synth --features: the same generator and rng)."""
+def feature_frames(scene, frames, keep=None):
+    """The ideal tracker's features (ms-synth --features: the same generator and rng). keep(k)
+    False: None in frame k's place (the generator still steps, so later frames are unchanged)."""
     tracks = FeatureTracks(scene, np.random.default_rng([scene.seed, 0xFEA7]))
     for k in range(frames):
         ids, uv, sigma, labels = tracks.step(k)
+        if keep is not None and not keep(k):
+            yield None
+            continue
         yield np.asarray(ids, np.int64), uv[:, 0], uv[:, 1], sigma, np.asarray(labels)
 
 
