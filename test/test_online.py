@@ -454,6 +454,53 @@ def test_features_in_their_second_frame_are_labelled_by_how_they_moved():
     assert _young_feature_accuracy(off, scene)[2] == (1.0, 0.0)
 
 
+def _young_cluster_frame(seed=0, T=8, n=30, young=10):
+    """One frame's labelling inputs: bodies A (labelled, left) and B (labelled, right), and beside
+    A a cluster of B's points coming into view (out from behind A): `young` tracks seen for 3
+    frames and `young` newborn. Returns (seg, labels, cur_run, check, W, cols, bases, X, truth)."""
+    from types import SimpleNamespace
+    from ms_ros.core.online import _affine_basis
+    rng = np.random.default_rng(seed)
+    t = np.arange(T)[:, None, None]
+
+    def body(centre, step, turn, m, size=40.0):
+        P = rng.uniform(-size, size, (m, 2))
+        c, s = np.cos(turn * t), np.sin(turn * t)
+        x = c * P[None, :, :1] - s * P[None, :, 1:]
+        y = s * P[None, :, :1] + c * P[None, :, 1:]
+        return np.concatenate([x, y], axis=2) + centre + step * t + rng.normal(scale=0.3, size=(T, m, 2))
+
+    A = body([200.0, 240.0], [3.0, 0.0], 0.01, n)
+    B = body([440.0, 240.0], [0.0, -3.0], -0.02, n)
+    C = body([300.0, 240.0], [0.0, -3.0], -0.02, 2 * young, 15.0)   # B's motion, beside A
+    X = np.concatenate([A, B, C], axis=1)
+    N = X.shape[1]
+    cur_run = np.full(N, T)
+    cur_run[2 * n:2 * n + young] = 3
+    cur_run[2 * n + young:] = 1
+    X[:T - 3, 2 * n:2 * n + young] = np.nan
+    X[:T - 1, 2 * n + young:] = np.nan
+    W = np.concatenate([X[..., 0], X[..., 1]], axis=0)
+    labels = np.concatenate([np.zeros(n, np.int64), np.ones(n, np.int64), np.full(2 * young, -1)])
+    cols = np.arange(N)
+    bases = {o: (*_affine_basis(W[:, cols[labels == o]], 3, 0.5), cols[labels == o]) for o in (0, 1)}
+    check = SimpleNamespace(ids=np.arange(N), u=X[-1, :, 0], v=X[-1, :, 1])
+    truth = np.concatenate([labels[:2 * n], np.ones(2 * young, np.int64)])
+    return OnlineSegmenter(min_assign_frames=6), labels, cur_run, check, W, cols, bases, X, truth
+
+
+def test_young_tracks_coming_into_view_beside_another_object_take_their_own_objects_label():
+    # Out from behind A, B's new tracks lie among A's: their neighbours vote A. The ones seen
+    # for 3 frames move as B (A's subspace and velocity gate reject them, and the vote is
+    # taken among the objects that pass); the newborn ones then have those for neighbours.
+    # (Occlusion feature bag seed 41, far box coming back: wrong newborn labels 42 -> 28.)
+    seg, labels, cur_run, check, W, cols, bases, X, truth = _young_cluster_frame()
+    out = seg._label_young(labels, cur_run, check, W, cols, bases, X)
+    young = labels < 0
+    np.testing.assert_array_equal(out[young], truth[young])
+    np.testing.assert_array_equal(out[~young], labels[~young])
+
+
 def test_a_plane_is_posed_over_the_longer_pose_history():
     # A plane's tilt is poorly fixed by one 30-frame window (C-K section 8); over the 60 frames
     # of pose_history the 30-frame relative rotation is several times more accurate.

@@ -747,7 +747,7 @@ class OnlineSegmenter:
             self._since_run += 1
         cols = np.searchsorted(win_ids, check.ids)
         labels, bases, W = self._label(X, run, cols, check.ids)
-        labels = self._label_young(labels, run[cols], check, W, cols, bases)
+        labels = self._label_young(labels, run[cols], check, W, cols, bases, X)
         order = np.argsort(check.ids, kind='stable')
         self._last_ids, self._last_labels = check.ids[order], labels[order]
         self._reacquired.record(check.ids, check.u, check.v, labels)
@@ -1476,7 +1476,7 @@ class OnlineSegmenter:
             out[j] = ~(dist > _VELOCITY_GATE_FACTOR * spread + _VELOCITY_GATE_SLACK)
         return out
 
-    def _label_young(self, labels, cur_run, check, W, cols, bases):
+    def _label_young(self, labels, cur_run, check, W, cols, bases, X):
         """Labels of features too young for the subspace test: the object most probable given
         where they are and, from their second frame on, how they last moved.
 
@@ -1487,10 +1487,20 @@ class OnlineSegmenter:
         feature takes the most probable object when its posterior reaches young_confidence,
         else stays -1.
         """
-        k = self.spatial_neighbours
         young = np.flatnonzero((labels < 0) & (cur_run < self.min_assign_frames))
+        # Tracks that have moved first, then the newborn, whose neighbours they then are: an
+        # object coming into view is young all over, and its newborn tracks' nearest labelled
+        # neighbours would otherwise all lie on the object beside it.
+        for part in (young[cur_run[young] >= 2], young[cur_run[young] < 2]):
+            if part.size:
+                labels = self._vote_young(labels, part, cur_run, check, W, cols, bases, X)
+        return labels
+
+    def _vote_young(self, labels, young, cur_run, check, W, cols, bases, X):
+        """_label_young for the features `young` (indices into this frame's): labels updated."""
+        k = self.spatial_neighbours
         known = np.flatnonzero(labels >= 0)
-        if k < 1 or young.size == 0 or known.size < k:
+        if k < 1 or known.size < k:
             return labels
         objs = np.unique(labels[known])
         uv = np.column_stack([check.u, check.v])
@@ -1506,6 +1516,7 @@ class OnlineSegmenter:
             log_post[has] += np.where(objs[None, :] == taken[has, None], np.log(q),
                                       np.log((1 - q) / (objs.size - 1)))
         moving = np.flatnonzero(cur_run[young] >= 2)
+        misfit = np.zeros((young.size, objs.size))
         if bases and moving.size and all(int(o) in bases for o in objs):
             lengths = np.minimum(cur_run[young[moving]], W.shape[0] // 2)
             fits = [bases[int(o)] for o in objs]
@@ -1513,9 +1524,19 @@ class OnlineSegmenter:
             for j, (_, U, noise, _) in enumerate(fits):
                 dof = np.maximum(2 * lengths - U.shape[1], 1)
                 log_post[moving, j] += -0.5 * e2[j] / noise ** 2 - dof * np.log(noise)
-        log_post -= log_post.max(axis=1, keepdims=True)
+                misfit[moving, j] = np.sqrt(e2[j] / (2 * lengths)) / noise
+            # Nor an object whose members move unlike it in the image (_label's gate too).
+            unlike = ~self._moves_as(X, cols[young[moving]], [f[3] for f in fits])
+            misfit[moving] = np.where(unlike.T, np.inf, misfit[moving])
+        # The posterior only ranks the objects in view: one the track does not fit or moves
+        # unlike (_label's tests) is out, and a track no object passes (an entering object's,
+        # say) stays unassigned.
+        passes = misfit <= self.assign_threshold
+        log_post = np.where(passes, log_post, -np.inf)
+        some = passes.any(axis=1)
+        log_post[some] -= log_post[some].max(axis=1, keepdims=True)
         post = np.exp(log_post)
-        post /= post.sum(axis=1, keepdims=True)
+        post[some] /= post[some].sum(axis=1, keepdims=True)
         best = np.argmax(post, axis=1)
         accept = post[np.arange(young.size), best] >= self.young_confidence
         labels = labels.copy()
