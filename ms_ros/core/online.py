@@ -546,6 +546,12 @@ class OnlineSegmenter:
                                             else _AFFINE_COVERAGE)
         self.segmenter_params = dict(segmenter_params or {})
         self.n_objects = n_objects
+        # Below this age a feature is labelled by its neighbours' vote with its motion
+        # (_label_young), from it on by the subspace test alone (_label). 6 gives 2-3x fewer
+        # wrong labels on feature bags (mean 0.67 -> 0.41 %, seeds 40-47) but a wholly new
+        # object's tracks, voted into the objects beside it until a fit takes them in, then
+        # flip between those (test_oracle_stream_labels_every_frame_with_stable_ids: 2 -> 4
+        # switches), so 3 stays until the vote can answer "none of them".
         self.min_assign_frames = int(min_assign_frames)
         self.assign_threshold = float(assign_threshold)
         self.noise_floor = float(noise_floor)
