@@ -815,30 +815,6 @@ def test_a_poor_cut_for_k_objects_is_replaced_by_two_of_k_plus_one_merged(monkey
     assert merging == []
 
 
-def test_a_split_is_judged_against_the_refined_cut_for_one_object_fewer():
-    # The fit's own residual for k objects is that of its spectral cut; when that cut left part
-    # of a body in the wrong group and the refinement mended it, the step to k + 1 objects is
-    # judged from the mended labels. Else one body split in two gains what the mending did:
-    # two-bodies images seed 58's first model split a box on a gain of 26 against a bar of 3
-    # (refined, 1), and kept the split 34 frames (7.1 % wrong -> 0.8 %).
-    from ms_ros.core.online import _kept_residual, _order_candidates
-    W, truth = _three_turning_bodies(7)
-    W, truth = W[:, truth < 2], truth[truth < 2]                     # two bodies, 40 tracks each
-    poor = np.where(np.arange(80) < 60, 0, 1)                         # half of body 1 with body 0
-    halves = np.where(np.arange(80) >= 60, 2, truth)                  # body 1 in two halves
-
-    class Fit:
-        candidates_ = {2: (0.5, poor), 3: (0.6, halves)}
-        residuals_ = {k: _mean_subspace_distance(W, lab, k) for k, (_, lab) in candidates_.items()}
-    orders = _order_candidates(Fit, W, None, 3)
-    assert misclassification(orders[2][0], truth) == 0.0
-    assert orders[2][1] < 0.2 * Fit.residuals_[2]
-    k = OnlineSegmenter()._window_order(dict(orders), 80, W.shape[0] // 2)[0]
-    assert k == 2
-    # A good cut keeps the fit's own residual (the order bars were set on those).
-    assert _kept_residual(1.0, W, truth, truth.copy(), 2) == 1.0
-
-
 def test_a_strong_gain_adds_an_object_despite_the_silhouette_of_three_groups():
     # Three groups have a lower silhouette than two as a rule, and the silhouette check (a
     # drop of order_silhouette_drop) held the first model of three-bodies seed 6 at two

@@ -189,8 +189,6 @@ _GRACE_FITS = 3
 # further is taken for a poor spectral cut (_order_candidates): 0.1 and 0.25 mended fewer
 # windows, and the merge replaces a cut only when it fits better.
 _POOR_CUT = 0.5
-# A cut whose refinement fits below this share of its residual was poor (_kept_residual).
-_MENDED_CUT = 0.25
 
 
 def _warm_objects(warm):
@@ -223,9 +221,8 @@ def _order_candidates(seg, W, sigma=None, d=3, warm_k=0):
         if k in rss and labels.shape == (N,) and np.isfinite(cand[0]):
             # (Letting go of captured parts only for the count of the warm start, whose labels
             # carry a capture from window to window: a third of the cost.)
-            refined = _refined(W, labels, int(k), d, release=warm_k in (0, int(k)))
-            labs[int(k)], sils[int(k)] = refined, float(cand[0])
-            resid[int(k)] = _kept_residual(float(rss[k]), W, labels, refined, int(k), d)
+            labs[int(k)] = _refined(W, labels, int(k), d, release=warm_k in (0, int(k)))
+            resid[int(k)], sils[int(k)] = float(rss[k]), float(cand[0])
     merges = {}
 
     def merged_for(k):
@@ -276,32 +273,6 @@ def _order_candidates(seg, W, sigma=None, d=3, warm_k=0):
         out[1] = (ones, float(groups[0]), 0.0, groups, None)
     out['noise'] = 0.0 if sigma is None else float(W.shape[0] * np.median(sigma) ** 2)
     return out
-
-
-def _kept_residual(rss, W, labels, refined, k, d=3):
-    """The mean squared subspace distance a k-object candidate is judged by: the fit's own (rss,
-    of its spectral cut) unless the refinement mended a poor cut, then the refined labels'.
-
-    A cut that left whole parts of a body in the wrong group fits many times worse than its
-    refinement, and the step from it to k + 1 objects gains what the refinement would have:
-    two-bodies images seed 58's first model split a box in two on a 2 -> 3 gain of 26 against
-    the bar of 3 (the 2-object cut at 0.80 px^2 a track, refined 0.06; refined, the gain is 1).
-    Refining a good cut gains a few per cent (planar-linear 0.95-1.0), and the order bars were
-    set on the fits' own residuals, so those stay.
-    """
-    if refined is labels:
-        return rss
-    mended = _mean_distance(W, refined, k, d)
-    return mended if mended < _MENDED_CUT * rss else rss
-
-
-def _mean_distance(W, labels, k, d=3):
-    """Mean squared distance of the labelled trajectories to their own group's d-dimensional
-    affine subspace (inf when W has gaps or a group is too small to fit)."""
-    n = int(np.count_nonzero(labels >= 0))
-    if not n or not np.isfinite(W).all():
-        return np.inf
-    return subspace.total_distance(subspace.affine_subspace_distances(W, labels, k, d), labels) / n
 
 
 def _best_merge(W, labels, k, d=3, release=True):
