@@ -1460,7 +1460,8 @@ class OnlineSegmenter:
         Prior: the object shares of their k nearest labelled image neighbours (add-half
         smoothing). Likelihood, for a track seen in two frames or more: its distance in the rows
         of those frames of W from each object's affine subspace (for two frames, the affine
-        epipolar constraint of two views, one equation), Gaussian in that object's noise. A
+        epipolar constraint of two views, one equation), Gaussian in that object's noise. An
+        object the track does not fit (assign_threshold) or moves unlike (_moves_as) is out. A
         feature takes the most probable object when its posterior reaches young_confidence,
         else stays -1.
         """
@@ -1515,7 +1516,7 @@ class OnlineSegmenter:
         post = np.exp(log_post)
         post[some] /= post[some].sum(axis=1, keepdims=True)
         best = np.argmax(post, axis=1)
-        accept = post[np.arange(young.size), best] >= self.young_confidence
+        accept = some & (post[np.arange(young.size), best] >= self.young_confidence)
         labels = labels.copy()
         labels[young[accept]] = objs[best[accept]]
         return labels
