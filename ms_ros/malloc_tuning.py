@@ -9,10 +9,11 @@ the buffers reused, and the whole KLT step 16.5 ms against 11 (transparent 46, o
 
 Fixing both thresholds (which also turns glibc's dynamic adjustment off) keeps up to
 TRIM_THRESHOLD of freed memory in the heap: resident memory stays at its peak instead of
-breathing (the peak itself did not move: ms-replay of transparent 46, 212 MB either way). A user who sets glibc's own variables
-(MALLOC_MMAP_THRESHOLD_, MALLOC_TRIM_THRESHOLD_, MALLOC_TOP_PAD_, or the GLIBC_TUNABLES
-malloc ones) keeps them; MS_ROS_MALLOC_TUNING=0 turns this off. No library does this (it is
-one mallopt(3) call per setting); outside glibc it does nothing.
+breathing (the peak itself did not move: ms-replay of transparent 46, 212 MB either way). A
+user who sets glibc's own variables (MALLOC_MMAP_THRESHOLD_, MALLOC_TRIM_THRESHOLD_,
+MALLOC_TOP_PAD_, or the GLIBC_TUNABLES malloc ones) keeps them; MS_ROS_MALLOC_TUNING=0 turns
+this off. No library does this (it is one mallopt(3) call per setting); outside glibc it does
+nothing.
 """
 import ctypes
 import os

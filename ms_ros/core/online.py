@@ -1413,15 +1413,23 @@ class OnlineSegmenter:
             return labels, bases, W
         objs = np.array(sorted(bases))
         lengths = np.minimum(cur_run[todo], L)
-        e2 = _subspace_residuals(W, lengths, cols[todo], [bases[o] for o in objs])
-        noise = np.array([bases[o][2] for o in objs])
-        rms = np.sqrt(e2 / (2 * lengths)[None, :]) / noise[:, None]
-        rms[~self._moves_as(X, cols[todo], [bases[o][3] for o in objs])] = np.inf
+        _, rms = self._misfits(W, X, lengths, cols[todo], [bases[o] for o in objs])
         best = rms.argmin(axis=0)
         accept = rms[best, np.arange(todo.size)] <= self.assign_threshold
         labels = labels.copy()
         labels[todo[accept]] = objs[best[accept]]
         return labels, bases, W
+
+    def _misfits(self, W, X, lengths, columns, fits):
+        """(e2, rms) of window columns against each object's fit (mean, basis, noise, member
+        columns), both (objects, features): the squared subspace distance over each column's
+        last `lengths` frames (_subspace_residuals), and its rms per coordinate in that object's
+        noise, inf where the feature moves unlike the object's members (_moves_as)."""
+        e2 = _subspace_residuals(W, lengths, columns, fits)
+        noise = np.array([f[2] for f in fits])
+        rms = np.sqrt(e2 / (2 * lengths)[None, :]) / noise[:, None]
+        rms[~self._moves_as(X, columns, [f[3] for f in fits])] = np.inf
+        return e2, rms
 
     def _moves_as(self, X, cols, member_cols, steps=3):
         """(objects, features) whether each feature (window column cols) moves in the image as
@@ -1498,14 +1506,12 @@ class OnlineSegmenter:
         if bases and moving.size and all(int(o) in bases for o in objs):
             lengths = np.minimum(cur_run[young[moving]], W.shape[0] // 2)
             fits = [bases[int(o)] for o in objs]
-            e2 = _subspace_residuals(W, lengths, cols[young[moving]], fits)
+            # (_label's tests too: the rms in each object's noise, and its velocity gate.)
+            e2, rms = self._misfits(W, X, lengths, cols[young[moving]], fits)
             for j, (_, U, noise, _) in enumerate(fits):
                 dof = np.maximum(2 * lengths - U.shape[1], 1)
                 log_post[moving, j] += -0.5 * e2[j] / noise ** 2 - dof * np.log(noise)
-                misfit[moving, j] = np.sqrt(e2[j] / (2 * lengths)) / noise
-            # Nor an object whose members move unlike it in the image (_label's gate too).
-            unlike = ~self._moves_as(X, cols[young[moving]], [f[3] for f in fits])
-            misfit[moving] = np.where(unlike.T, np.inf, misfit[moving])
+            misfit[moving] = rms.T
         # The posterior only ranks the objects in view: one the track does not fit or moves
         # unlike (_label's tests) is out, and a track no object passes (an entering object's,
         # say) stays unassigned.
