@@ -343,9 +343,10 @@ def test_an_object_whose_tracks_are_all_young_stays_in_the_fit(monkeypatch):
     assert error < 0.1 and fewest == 3, (error, fewest)
     monkeypatch.setattr(online, '_OBJECT_COVERAGE', 0.0)
     error, fewest = third_body_error()
-    # (Measured: 0.37. It drops out of fits and comes back at once, as an object that left the
-    # view a moment ago does, so the count of objects alone no longer shows it.)
-    assert error > 0.25, (error, fewest)
+    # (Measured: 0.21, and 0.37 before the warm start's count also started from a merge of one
+    # more: _order_candidates. It drops out of fits and comes back at once, as an object that
+    # left the view a moment ago does, so the count of objects alone no longer shows it.)
+    assert error > 0.15, (error, fewest)
 
 
 @pytest.mark.parametrize('mode', ['thread', 'process'])
@@ -781,6 +782,35 @@ def test_an_object_split_in_two_by_the_warm_start_competes_merged_for_one_object
     np.testing.assert_array_equal(warm[4][0], cold[4][0])
 
 
+def test_the_warm_start_count_also_starts_from_two_of_one_more_merged(monkeypatch):
+    # K-subspaces stops in the local minimum its start leads to, and the warm start carries
+    # that minimum from window to window: the cut for one object more, two of its groups
+    # merged and refined, is another start, kept when it fits better (and its silhouette is
+    # no lower). Moving-camera feature tracks with fits 1 frame late, seed 61: the 3-object
+    # labelling stayed 24 % wrong for 10 frames at 7-11 % above the truth's distance.
+    from ms_ros.core.online import _order_candidates
+    W, truth = _three_turning_bodies(3)
+    stuck = truth.copy()
+    stuck[40:50], stuck[80:90] = 2, 1                                # parts of bodies 1, 2 swapped
+    split = np.where(np.arange(120) < 20, 3, truth)                  # all apart, body 0 in two
+
+    class Fit:
+        candidates_ = {3: (0.5, stuck), 4: (0.6, split)}
+        residuals_ = {k: _mean_subspace_distance(W, lab, k) for k, (_, lab) in candidates_.items()}
+
+    _hold_off_fit_refinement(monkeypatch)                            # (stands for a stuck cut)
+    warm = _order_candidates(Fit, W, None, 3, warm_k=3)
+    assert misclassification(warm[3][0], truth) == 0.0
+    # The order is still judged on the fit's own distances (the bars were set on those).
+    assert warm[3][1] == Fit.residuals_[3] and warm[3][5] == Fit.residuals_[3]
+    np.testing.assert_array_equal(warm[4][0], split)
+    # A start that fits worse is not taken: the truth stays.
+    class Good:
+        candidates_ = {3: (0.5, truth), 4: (0.6, np.where(np.arange(120) < 60, 3, stuck))}
+        residuals_ = {k: _mean_subspace_distance(W, lab, k) for k, (_, lab) in candidates_.items()}
+    assert misclassification(_order_candidates(Good, W, None, 3, warm_k=3)[3][0], truth) == 0.0
+
+
 def test_a_poor_cut_for_k_objects_is_replaced_by_two_of_k_plus_one_merged(monkeypatch):
     # Two bodies whose motions are nearly dependent (a static background and a slowly turning
     # box) can stay joined in the spectral cut for k objects, which splits another body
@@ -813,6 +843,32 @@ def test_a_poor_cut_for_k_objects_is_replaced_by_two_of_k_plus_one_merged(monkey
     kept = _order_candidates(GoodCut, W, None, 3)
     np.testing.assert_array_equal(kept[3][0], truth)
     assert merging == []
+
+
+def test_a_split_is_judged_against_the_refined_cut_for_one_object_fewer():
+    # The fit's own residual for k objects is that of its spectral cut; when that cut left part
+    # of a body in the wrong group and the refinement mended it, the step to k + 1 objects is
+    # judged from the mended labels. Else one body split in two gains what the mending did:
+    # two-bodies images seed 58's first model split a box on a gain of 26 against a bar of 3
+    # (refined, 1), and kept the split 34 frames (7.1 % wrong -> 0.05 %).
+    from ms_ros.core.online import _mended_residual, _order_candidates
+    W, truth = _three_turning_bodies(7)
+    W, truth = W[:, truth < 2], truth[truth < 2]                     # two bodies, 40 tracks each
+    poor = np.where(np.arange(80) < 60, 0, 1)                         # half of body 1 with body 0
+    halves = np.where(np.arange(80) >= 60, 2, truth)                  # body 1 in two halves
+
+    class Fit:
+        candidates_ = {2: (0.5, poor), 3: (0.6, halves)}
+        residuals_ = {k: _mean_subspace_distance(W, lab, k) for k, (_, lab) in candidates_.items()}
+    orders = _order_candidates(Fit, W, None, 3)
+    assert misclassification(orders[2][0], truth) == 0.0
+    # The mended distance is kept beside the fit's own, which the other order rules use.
+    assert orders[2][1] == Fit.residuals_[2]
+    assert orders[2][5] < 0.2 * Fit.residuals_[2]
+    k = OnlineSegmenter()._window_order(dict(orders), 80, W.shape[0] // 2)[0]
+    assert k == 2
+    # A good cut keeps the fit's own residual (the order bars were set on those).
+    assert _mended_residual(1.0, W, truth, truth.copy(), 2) == 1.0
 
 
 def test_a_strong_gain_adds_an_object_despite_the_silhouette_of_three_groups():

@@ -189,6 +189,8 @@ _GRACE_FITS = 3
 # further is taken for a poor spectral cut (_order_candidates): 0.1 and 0.25 mended fewer
 # windows, and the merge replaces a cut only when it fits better.
 _POOR_CUT = 0.5
+# A cut whose refinement fits below this share of its residual was poor (_mended_residual).
+_MENDED_CUT = 0.25
 
 
 def _warm_objects(warm):
@@ -198,12 +200,14 @@ def _warm_objects(warm):
 
 
 def _order_candidates(seg, W, sigma=None, d=3, warm_k=0):
-    """{k: (labels, mean squared subspace distance, silhouette, (k,) group distances, (k,) split gains)}.
+    """{k: (labels, mean squared subspace distance, silhouette, (k,) group distances, (k,) split
+    gains, distance to split from)}.
 
     One entry per object count the fit tried, and 'noise': the squared distance the tracker's
     sigma alone gives a trajectory of the window (2T sigma^2, median sigma; 0 if unknown).
     Split gains (_split_gains): of the groups that the step from k - 1 objects leaves whole,
-    None for the smallest k or when no group is split in two.
+    None for the smallest k or when no group is split in two. The distance to split from is the
+    one a step to k + 1 objects is judged against (_mended_residual): at most the distance.
 
     Only from a segmenter that estimated n and exposes candidates_ and residuals_ (sim); None
     otherwise. The online layer chooses the model order from these over successive windows.
@@ -215,7 +219,7 @@ def _order_candidates(seg, W, sigma=None, d=3, warm_k=0):
         return None
     N = W.shape[1]
     complete = np.isfinite(W).all()
-    labs, resid, sils = {}, {}, {}
+    labs, resid, sils, mended = {}, {}, {}, {}
     for k, cand in sorted(cands.items()):
         labels = np.asarray(cand[1], np.int64)
         if k in rss and labels.shape == (N,) and np.isfinite(cand[0]):
@@ -223,6 +227,7 @@ def _order_candidates(seg, W, sigma=None, d=3, warm_k=0):
             # carry a capture from window to window: a third of the cost.)
             labs[int(k)] = _refined(W, labels, int(k), d, release=warm_k in (0, int(k)))
             resid[int(k)], sils[int(k)] = float(rss[k]), float(cand[0])
+            mended[int(k)] = _mended_residual(resid[int(k)], W, labels, labs[int(k)], int(k), d)
     merges = {}
 
     def merged_for(k):
@@ -241,6 +246,7 @@ def _order_candidates(seg, W, sigma=None, d=3, warm_k=0):
         merged = merged_for(k - 1)
         if merged is not None and merged[1] <= min(resid[k], resid[k - 1]):
             labs[k - 1], resid[k - 1], sils[k - 1] = merged
+            mended.pop(k - 1, None)                  # (already refined)
     if complete:
         for k in sorted(labs):
             if (k - 1 in labs and k + 1 in labs
@@ -252,6 +258,15 @@ def _order_candidates(seg, W, sigma=None, d=3, warm_k=0):
                 merged = merged_for(k)
                 if merged is not None and merged[1] < resid[k]:
                     labs[k], resid[k], sils[k] = merged
+                    mended.pop(k, None)
+    k = int(warm_k)
+    if complete and k >= 2 and k in labs and k + 1 in labs:
+        # K-subspaces stops in the local minimum its start leads to, and the warm start carries
+        # that minimum from window to window: the cut for one object more, two of its groups
+        # merged, is another start for the warm start's count.
+        start = merges[k][0] if merges.get(k) is not None else _merge_start(W, labs[k + 1], k + 1, d)
+        if start is not None and _fits_better(W, labs[k], start, k, d):
+            labs[k] = start
     out = {}
     for k in sorted(labs):
         labels = labs[k]
@@ -261,7 +276,8 @@ def _order_candidates(seg, W, sigma=None, d=3, warm_k=0):
             parent, parent_of = _split_parent(out[k - 1][0], labels, int(k))
             if parent is not None:
                 splits = _split_gains(W, labels, int(k), d=d, groups=np.flatnonzero(parent_of != parent))
-        out[k] = (labels, resid[k], sils[k], _group_residuals(W, labels, k, d) if complete else None, splits)
+        out[k] = (labels, resid[k], sils[k], _group_residuals(W, labels, k, d) if complete else None,
+                  splits, min(resid[k], mended.get(k, np.inf)))
     if not out:
         return None
     if complete and 1 not in out and N >= _MIN_MEMBERS:
@@ -270,9 +286,56 @@ def _order_candidates(seg, W, sigma=None, d=3, warm_k=0):
         # short window shows blocks, and the fit then proposes no single-object candidate).
         ones = np.zeros(N, np.int64)
         groups = _group_residuals(W, ones, 1, d)
-        out[1] = (ones, float(groups[0]), 0.0, groups, None)
+        out[1] = (ones, float(groups[0]), 0.0, groups, None, float(groups[0]))
     out['noise'] = 0.0 if sigma is None else float(W.shape[0] * np.median(sigma) ** 2)
     return out
+
+
+def _mended_residual(rss, W, labels, refined, k, d=3):
+    """The mean squared subspace distance a step from this k-object candidate to k + 1 is judged
+    against: the fit's own (rss, of its spectral cut) unless the refinement mended a poor cut
+    (fits under _MENDED_CUT of rss), then the refined labels'.
+
+    A cut that left whole parts of a body in the wrong group fits many times worse than its
+    refinement, and the step to k + 1 objects then gains what the refinement did: two-bodies
+    images seed 58's first model split a box on a 2 -> 3 gain of 26 against the bar of 3 (the
+    2-object cut at 0.80 px^2 a track, refined 0.06; refined, the gain is 1). Only the k side
+    of a gain takes it, so it can only ever lower one: mended k + 1 cuts as the other side let
+    enter-leave images seed 17's first model over-split (0.07-0.32 of their own residual).
+    Refining a good cut gains a few per cent, and the order bars were set on the fits' own
+    residuals, so those stay.
+    """
+    if refined is labels:
+        return rss
+    n = int(np.count_nonzero(refined >= 0))
+    if not n or not np.isfinite(W).all():
+        return rss
+    fitted = subspace.total_distance(subspace.affine_subspace_distances(W, refined, k, d), refined) / n
+    return fitted if fitted < _MENDED_CUT * rss else rss
+
+
+def _merge_start(W, labels, k, d=3):
+    """(k - 1)-group labels from the k-group `labels`: each pair of groups merged and refined
+    (K-subspaces steps), the lowest total distance (None if no pair refines)."""
+    best = None
+    for a in range(k):
+        for b in range(a + 1, k):
+            merged = np.where(labels == b, a, labels)
+            lab, total = ksubspaces.refine_labels(W, np.where(merged > b, merged - 1, merged), k - 1, d)
+            if np.isfinite(total) and (best is None or total < best[1]):
+                best = (lab, total)
+    return None if best is None else best[0]
+
+
+def _fits_better(W, labels, start, k, d=3):
+    """Whether the k-group labelling `start` fits W with a lower total subspace distance than
+    `labels` and no lower subspace silhouette (as ksubspaces.refine_if_better asks: the
+    distance alone lets a flat body's spare direction take another's tracks)."""
+    if start.shape != labels.shape or np.array_equal(start, labels):
+        return False
+    D, D_s = (subspace.affine_subspace_distances(W, lab, k, d) for lab in (labels, start))
+    return (subspace.total_distance(D_s, start) < subspace.total_distance(D, labels)
+            and subspace.subspace_silhouette(D_s, start) >= subspace.subspace_silhouette(D, labels))
 
 
 def _best_merge(W, labels, k, d=3, release=True):
@@ -1154,7 +1217,8 @@ class OnlineSegmenter:
                 continue
             labels, rss, sil, groups = orders[k + 1][:4]
             sizes = np.bincount(labels[labels >= 0], minlength=k + 1)
-            raw[k] = N * (orders[k][1] - rss) / (4.0 * max(floor, 1e-12))
+            # (From the mended distance for k when there is one: _mended_residual.)
+            raw[k] = N * (orders[k][5 if len(orders[k]) > 5 else 1] - rss) / (4.0 * max(floor, 1e-12))
             # Three groups have a lower silhouette than two as a rule: the silhouette guards
             # moderate gains only, not a strong one (four times the bar).
             sil_ok = sil >= orders[k][2] - self.order_silhouette_drop or raw[k] >= 4.0 * bar
