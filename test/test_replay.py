@@ -278,10 +278,11 @@ def test_replay_with_default_parameters_in_its_own_domain(capsys, tmp_path, repo
                              '--json', '--domain-id', domain)
     assert code == 0, err
     res = json.loads(stdout)
-    from ms_ros.core.online import _FIRST_MODEL_WAIT
+    from ms_ros.core.online import _FIRST_MODEL_WAIT_FRAMES
     first = {p.name: p.default for p in PARAMS}['min_frames']
     # Every frame from the first labels, which wait for two fits agreeing on the object count.
-    assert 90 - first + 1 - _FIRST_MODEL_WAIT <= res['recorded']['/segmentation/labels'] <= 90 - first + 1
+    assert (90 - first + 1 - _FIRST_MODEL_WAIT_FRAMES <= res['recorded']['/segmentation/labels']
+            <= 90 - first + 1)
     assert res['misclassification'] < 0.03
     assert res['id_switches'] <= 1
     assert len(res['pose_error_deg']['per_object']) == 3
@@ -332,7 +333,9 @@ def test_pipeline_runs_live_with_ros_args_and_stops_cleanly():
         rng = np.random.default_rng(0)
         tex = cv2.GaussianBlur(rng.random((120, 200)).astype(np.float32), (0, 0), 1.5)
         tex = cv2.normalize(tex, None, 0, 255, cv2.NORM_MINMAX)
-        for k in range(12):
+        # (Labels start once two fits agree on the count, at most _FIRST_MODEL_WAIT_FRAMES
+        # frames after min_frames: 4 + 15 < 24.)
+        for k in range(24):
             frame = cv2.warpAffine(tex, np.float32([[1, 0, -k], [0, 1, 0]]), (160, 120))
             pub.publish(numpy_to_image(frame.astype(np.uint8), 'mono8', make_header(1000 + k)))
             n = len(got['/features'])
@@ -340,8 +343,8 @@ def test_pipeline_runs_live_with_ros_args_and_stops_cleanly():
         assert spin_until(lambda: len(got['/segmentation/labels']) >= 1, 10.0)
         stamps = [stamp_to_ns(m.header.stamp) for m in got['/features']]
         # Discovery may still be completing on the pipeline's side for the very first frame.
-        assert stamps == list(range(stamps[0], 1012)) and stamps[0] <= 1001
-        assert stamp_to_ns(got['/segmentation/labels'][-1].header.stamp) in range(1000, 1012)
+        assert stamps == list(range(stamps[0], 1024)) and stamps[0] <= 1001
+        assert stamp_to_ns(got['/segmentation/labels'][-1].header.stamp) in range(1000, 1024)
         node.destroy_node()
     finally:
         context.try_shutdown()

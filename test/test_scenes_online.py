@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 import threadpoolctl
 
+from ms_ros.core.metrics import misclassification
 from ms_ros.core.online import OnlineSegmenter
 from ms_ros.core.replay_scoring import ReplayFrame, score_replay
 from ms_ros.synth.frames import feature_frames, klt_frames
@@ -271,3 +272,41 @@ def test_a_hiding_box_is_posed_through_the_pose_filter():
         return {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}[0]
     assert far_median() <= 3.0
     assert far_median(hiding_accel_std=0.0) > 4.0
+
+
+class _LateFits(OnlineSegmenter):
+    """Background fits adopted exactly `lag` frames after the frame whose window they saw, as
+    in real time on two cores (bench/offline_scenes.py --fit-lag), whatever they took."""
+
+    def __init__(self, lag, **params):
+        super().__init__(background='thread', **params)
+        self.lag = lag
+
+    def _collect(self, wait=False):
+        if self._pending is None or self._frames - self._pending[1][5] < self.lag:
+            return False
+        return super()._collect(wait=True)
+
+
+def test_the_first_labels_wait_for_agreeing_fits_counted_in_fits_not_frames():
+    # With fits 3 frames late (real time's cadence), two agreeing fits take 6 frames, and a
+    # wait of 4 frames published whatever the first fits said; and the early first fit (a
+    # window of min_track_frames, started so that labels are due without a fit in line) agreed
+    # with the next on one object. Moving-camera feature tracks, seed 63: the first 6 label
+    # frames 37-58 % wrong (one object, then two), 4.8 % over the run; now 0.8 %.
+    scene = build_scene('moving-camera', seed=63)
+    seg = _LateFits(3)
+    try:
+        scores, first = [], None
+        for k, (ids, u, v, sigma, labels) in enumerate(feature_frames(scene, 40)):
+            res = seg.process(ids, u, v, sigma, stamp=(k + 1) * 33_333_333)
+            if res is not None:
+                first = k if first is None else first
+                truth = dict(zip(ids.tolist(), labels.tolist()))
+                scores.append(misclassification(res.labels, np.array([truth[i] for i in res.ids.tolist()])))
+    finally:
+        seg.close()
+    assert max(scores[:3]) <= 0.05, scores[:6]
+    assert np.mean(scores) <= 0.02, np.mean(scores)
+    # It waits, but for at most _FIRST_MODEL_WAIT fits (here 4 fits of 3 frames after labels are due).
+    assert seg.min_frames - 1 < first <= seg.min_frames - 1 + 3 * 4, first

@@ -19,7 +19,7 @@ from msg_conversions.diagnostics import status_values
 from msg_conversions.stamps import make_header, stamp_to_ns
 from ros_helpers import spin_until
 from ms_ros.core.metrics import misclassification
-from ms_ros.core.online import _FIRST_MODEL_WAIT, OnlineSegmenter
+from ms_ros.core.online import _FIRST_MODEL_WAIT_FRAMES, OnlineSegmenter
 from ms_ros.nodes.segmentation_node import PARAMS, SegmentationNode
 from test_online import id_switches, make_scene, oracle_factory
 
@@ -274,9 +274,9 @@ def test_installed_console_script_labels_every_frame_at_30hz(harness_factory):
             executor.spin_once(timeout_sec=0.01)
         labelled = sorted(got)
         k0 = list(scene.stamps).index(labelled[0])
-        # The first labels wait (up to _FIRST_MODEL_WAIT frames) for two fits agreeing on the
-        # number of objects; from then on every frame.
-        assert first <= k0 <= first + _FIRST_MODEL_WAIT, (k0, first)
+        # The first labels wait for two fits agreeing on the number of objects (up to
+        # _FIRST_MODEL_WAIT fits, or _FIRST_MODEL_WAIT_FRAMES frames); from then on every frame.
+        assert first <= k0 <= first + _FIRST_MODEL_WAIT_FRAMES, (k0, first)
         assert labelled == list(scene.stamps[k0:])
         errors = [misclassification(got[scene.stamps[f]]['label'],
                                     dict(zip(scene.ids[f], scene.truth[f])) and

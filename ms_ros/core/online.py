@@ -47,8 +47,9 @@ _PLANE_HOLD_FRAMES = 15
 _POSE_JUMP_DEG = 5.0
 _JUMP_RATE_FRAMES = 5
 _JUMP_SPAN = 10
-# Frames the first labels wait at most for fits that agree on the object count.
+# Fits (and frames) the first labels wait at most for fits that agree on the object count.
 _FIRST_MODEL_WAIT = 4
+_FIRST_MODEL_WAIT_FRAMES = 15
 # Angular acceleration std (rad/s^2) of the pose filter published for hiding objects only
 # (OnlineSegmenter hiding_accel_std; see there).
 HIDING_ACCEL_STD = 1.0
@@ -710,6 +711,7 @@ class OnlineSegmenter:
         self._object_peak = {}                     # object id -> most features a fit gave it
         self._agreeing_fits = (0, None)            # (successive fits with one object count, it)
         self._withheld = 0                         # frames labelled but not published before that
+        self._fits_withheld = 0                    # fits counted for agreement before that
         self._publishing = self.n_objects is not None or self.first_model_fits <= 1
         if hasattr(self, 'pose_chains'):
             self.pose_chains.reset()
@@ -808,7 +810,8 @@ class OnlineSegmenter:
         if not self._publishing:
             # (Labelled and posed all the same: only the output waits for the first model.)
             self._withheld += 1
-            if self._agreeing_fits[0] < self.first_model_fits and self._withheld <= _FIRST_MODEL_WAIT:
+            if (self._agreeing_fits[0] < self.first_model_fits and self._fits_withheld <= _FIRST_MODEL_WAIT
+                    and self._withheld <= _FIRST_MODEL_WAIT_FRAMES):
                 return None
             self._publishing = True
         return FrameLabels(check.stamp, check.ids, check.u, check.v, labels, object_ids,
@@ -848,7 +851,8 @@ class OnlineSegmenter:
         self._since_run = 0
         job = (X[-T:, sel].copy(), _nan_sigma(self.window.sigma[sel]), self._warm_start(win_ids[sel]),
                self._epipolar_job(X[:, sel], self.window.sigma[sel]))
-        meta = (win_ids[sel], T, self._generation, win_ids[held], self._member_labels(win_ids[held]), self._frames)
+        meta = (win_ids[sel], T, self._generation, win_ids[held], self._member_labels(win_ids[held]), self._frames,
+                early)
         if self.background != 'off' and (self._member_ids.size or early):
             # (Else the first fit runs in line: until it there is no model to label frames with.)
             self._pending = (self._executor().submit(*self._job(*job)), meta)
@@ -905,11 +909,13 @@ class OnlineSegmenter:
 
     def _adopt(self, outcome, meta):
         """Make a finished fit the current model (stable ids through the associator); True if adopted."""
-        ids_sel, T, generation, held_ids, held_obj, frame = meta
+        ids_sel, T, generation, held_ids, held_obj, frame, early = meta
         # The frame whose window the fit saw: a background fit lands a frame or more after it,
         # and the first model's grace (order_persistence frames in which the order follows the
         # window) is counted in the frames fitted, not in the frames it took to fit them.
         self._fit_frame = frame
+        # (Each fit that lands counts towards the first model's wait, failed or not.)
+        self._fits_withheld += not (early or self._publishing)
         if generation != self._generation:
             return False                      # fitted on a window that has been reset since
         if isinstance(outcome, Exception):
@@ -951,8 +957,11 @@ class OnlineSegmenter:
         self._last_velocity = {o: v for o, v in self._last_velocity.items() if o in current or o in self._vanished}
         self._fit_frames = T
         k = int(np.unique(fitted_obj[fitted_obj >= 0]).size)
-        n, last = self._agreeing_fits
-        self._agreeing_fits = (n + 1 if k == last else 1, k)
+        if not early or self._publishing:
+            # (The early first fit, of a window shorter than min_frames, started so that labels
+            # are due without a fit in line, does not vouch for the first model's count.)
+            n, last = self._agreeing_fits
+            self._agreeing_fits = (n + 1 if k == last else 1, k)
         return True
 
     def _epipolar_tracks(self, X, sigma):
