@@ -612,7 +612,7 @@ class OnlineSegmenter:
         self.epipolar_check = (camera_model == 'perspective' if epipolar_check is None
                                else bool(epipolar_check))
         # Labels start once this many successive fits agree on the number of objects (at most
-        # _FIRST_MODEL_WAIT frames late; n estimated only): the first window is the shortest, and
+        # _FIRST_MODEL_WAIT fits and _FIRST_MODEL_WAIT_FRAMES frames late; n estimated only): the first window is the shortest, and
         # a first model with one object too few hands its id to the wrong body when the next fit
         # splits it (an id switch in the first frame).
         if int(first_model_fits) < 1:

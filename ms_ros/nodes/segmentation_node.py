@@ -69,7 +69,7 @@ PARAMS = (
           range=(1, 1000)),
     Param('min_frames', 12, 'frames in the window before labels are published', range=(2, 1000)),
     Param('first_model_fits', 2, 'successive fits that must agree on the number of objects before the first '
-          'labels are published (at most 4 frames late; n_objects 0 only), 1 = publish the first fit',
+          'labels are published (at most 4 fits or 15 frames late; n_objects 0 only), 1 = publish the first fit',
           range=(1, 100)),
     Param('min_track_frames', 8, 'shortest span (frames) of the tracks the segmenter sees', range=(2, 1000)),
     Param('coverage', 0.0, 'fraction of the features in view the segmented span must cover; '
