@@ -205,6 +205,71 @@ def test_features_between_runs_get_nearest_subspace():
     assert len(not_ran) > 0.8 * len(results)
 
 
+def _fragment_scene(seed, frames=70, noise=0.3, scale=200.0):
+    """Two turning bodies; the second is first seen on one flat face only (30 tracks on its
+    z = 0 plane, as the part of an entering box in view), and from frame 15 three tracks a
+    frame are born all over it (up to 100)."""
+    rng = np.random.default_rng(seed)
+    local = {i: rng.uniform(-0.5, 0.5, 3) for i in range(100)}
+    local.update({i: rng.uniform(-0.5, 0.5, 3) * [1, 1, 0] for i in range(100, 130)})
+    bodies = [np.arange(100), list(range(100, 130))]
+    axes = rng.normal(size=(2, 2, 3))
+    axes /= np.linalg.norm(axes, axis=2, keepdims=True)
+    scene = Scene([], [], [], [], [])
+    for f in range(frames):
+        if f >= 15 and len(bodies[1]) < 100:
+            for _ in range(3):
+                local[130 + len(bodies[1]) - 30] = rng.uniform(-0.5, 0.5, 3)
+                bodies[1].append(130 + len(bodies[1]) - 30)
+        ids, uv, truth = [], [], []
+        for k, members in enumerate(bodies):
+            members = np.asarray(members)
+            R = Rotation.from_rotvec(axes[k, 0] * 0.02 * f + axes[k, 1] * 0.3 * np.sin(f / (6.0 + 3 * k))).as_matrix()
+            t = np.array([[-0.5, 0.0, 0.0], [0.5, 0.1, 0.0]][k]) + 0.3 * np.array(
+                [np.sin(f / (9 + 4 * k) + k), np.cos(f / (11 - 3 * k) + 2 * k), 0.0])
+            cam = np.array([local[int(i)] for i in members]) @ R.T + t
+            ids.append(members)
+            uv.append([320.0, 240.0] + scale * cam[:, :2] + rng.normal(scale=noise, size=(members.size, 2)))
+            truth.append(np.full(members.size, k))
+        uv = np.concatenate(uv)
+        scene.ids.append(np.concatenate(ids))
+        scene.u.append(uv[:, 0])
+        scene.v.append(uv[:, 1])
+        scene.truth.append(np.concatenate(truth))
+        scene.stamps.append(1_000_000_000 + f * 33_333_333)
+    return scene
+
+
+@pytest.mark.parametrize('seed', [0, 1])
+def test_tracks_an_object_gained_since_its_fit_saw_a_flat_fragment_are_labelled_between_fits(seed):
+    # The fit at frame 10 sees the second body's flat face only; its 3-D subspace lacks the
+    # depth direction, and the tracks born since (off that face) fit it from frame 8 of their
+    # lives only once tested against a subspace fitted on all tracks labelled so far, over
+    # their own span. Fits 1 in 100 frames: the labels between them are under test.
+    scene = _fragment_scene(seed)
+    seg = OnlineSegmenter(first_model_fits=1, segmenter_factory=oracle_factory(scene), run_every=100,
+                          min_frames=10, compute_poses=False)
+    born, right, wrong, total = {}, 0, 0, 0
+    for f in range(len(scene.ids)):
+        for i in scene.ids[f].tolist():
+            born.setdefault(i, f)
+        out = seg.process(scene.ids[f], scene.u[f], scene.v[f], None, scene.stamps[f])
+        if out is None or f < 35:
+            continue
+        truth = scene.truth[f]
+        in_model = seg._member_labels(out.ids) >= 0
+        assert out.stats['fit_frames'] == 10                  # still the first fit's model
+        obj = np.bincount(out.labels[(truth == 1) & in_model]).argmax()
+        age = f + 1 - np.array([born[i] for i in out.ids.tolist()])
+        new = (truth == 1) & ~in_model & (age >= 8)
+        right += np.count_nonzero(out.labels[new] == obj)
+        wrong += np.count_nonzero((out.labels[new] >= 0) & (out.labels[new] != obj))
+        total += np.count_nonzero(new)
+    # (Tested against the fragment's subspace alone: 20-36 % of them; now all but a few.)
+    assert right >= 0.75 * total, (right, total)
+    assert wrong <= 0.02 * total, (wrong, total)
+
+
 def test_poses_one_per_object_at_newest_frame():
     scene = make_scene(n_frames=40, seed=3, points=(60, 50), enter=(0, 0), leave=(None, None))
     seg = OnlineSegmenter(segmenter_factory=oracle_factory(scene), min_frames=10)

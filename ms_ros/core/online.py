@@ -1491,7 +1491,43 @@ class OnlineSegmenter:
         accept = rms[best, np.arange(todo.size)] <= self.assign_threshold
         labels = labels.copy()
         labels[todo[accept]] = objs[best[accept]]
+        labels = self._label_over_own_span(labels, todo[~accept], W, X, cur_run, cols, L)
         return labels, bases, W
+
+    def _label_over_own_span(self, labels, todo, W, X, cur_run, cols, L):
+        """Labels after a second test of the tracks `todo` (indices into this frame's) that fit no
+        object's subspace over the model's span: against each object's subspace over the track's
+        own span, fitted on every labelled track that covers it.
+
+        An object's model members are the tracks its fit saw whole; when they are a fragment of
+        it (the part of an entering box in view then: one face, nearly flat) their 3-D subspace
+        lacks the direction of the faces that came into view since, whose tracks then fit
+        nothing until the next fit takes them in: enter-leave images seed 66 with fits 10
+        frames late (a loaded machine) left up to 35 of the box's tracks unassigned for 18
+        frames. Spans shorter than min_track_frames are left to the first test.
+        """
+        lengths = np.minimum(cur_run[todo], L)
+        todo, lengths = todo[lengths >= self.min_track_frames], lengths[lengths >= self.min_track_frames]
+        if todo.size == 0:
+            return labels
+        out = labels.copy()
+        for l in np.unique(lengths):
+            rows = np.r_[L - l:L, 2 * L - l:2 * L]                 # the last l frames of W (eq. 1)
+            Wl = W[rows]
+            fits, objs = [], []
+            for obj in np.unique(labels[labels >= 0]):
+                members = cols[(labels == obj) & (cur_run >= l)]
+                if members.size >= 2 * _MIN_MEMBERS:
+                    fits.append((*_affine_basis(Wl[:, members], 3, self.noise_floor), members))
+                    objs.append(int(obj))
+            if not fits:
+                continue
+            part = todo[lengths == l]
+            _, rms = self._misfits(Wl, X, np.full(part.size, l), cols[part], fits)
+            best = rms.argmin(axis=0)
+            accept = rms[best, np.arange(part.size)] <= self.assign_threshold
+            out[part[accept]] = np.array(objs)[best[accept]]
+        return out
 
     def _misfits(self, W, X, lengths, columns, fits):
         """(e2, rms) of window columns against each object's fit (mean, basis, noise, member
