@@ -51,7 +51,8 @@ def test_three_objects_found_and_kept(name, seed):
     scores, seg = replay(name, seed)
     assert scores['misclassification'] <= 0.05, scores['misclassification']
     assert scores['id_switches'] <= 1
-    assert seg.model_order == 3
+    # (Counted in the labels: a leaving box's last few tracks are held, outside the fit's order.)
+    assert np.unique(seg._last_labels[seg._last_labels >= 0]).size == 3
 
 
 def test_two_bodies_not_split():
@@ -310,3 +311,15 @@ def test_the_first_labels_wait_for_agreeing_fits_counted_in_fits_not_frames():
     assert np.mean(scores) <= 0.02, np.mean(scores)
     # It waits, but for at most _FIRST_MODEL_WAIT fits (here 4 fits of 3 frames after labels are due).
     assert seg.min_frames - 1 < first <= seg.min_frames - 1 + 3 * 4, first
+
+
+def test_a_leaving_box_down_to_its_last_few_tracks_keeps_its_id():
+    # enter-leave features seed 69: the leaving box (object 2) moves much like the entering
+    # one; down to 7-9 tracks, more than the fit can tell apart and fewer than the model order
+    # counts as an object, its tracks were fitted with the rest, went with 65 of the entering
+    # box into a group of a new id (an id switch, 1.3 per 100 frames) and took that box's
+    # labels with them. Now they are held (OnlineSegmenter._held) until they leave.
+    scene = build_scene('enter-leave', seed=69)
+    scores, seg = _segment_frames(scene, feature_frames(scene, 68), False, lambda k: (k + 1) * 33_333_333)
+    assert scores['id_switches'] == 0
+    assert scores['misclassification'] <= 0.004, scores['misclassification']

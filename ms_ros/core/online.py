@@ -1070,20 +1070,24 @@ class OnlineSegmenter:
         its tracks filled then (_record_footprints), widened by half its size and moved on by its
         image velocity since. (Two objects translating alike, one leaving the view and one
         entering it far away, share a motion over a window; not a place.)"""
-        if obj not in self._footprint:
-            return False
-        lo, hi, velocity, frame = self._footprint[obj]
         now = self.window.trajectories(a_ids)[-1]
         now = now[np.isfinite(now[:, 0])]
         if now.shape[0] == 0:
             return False
-        centre = np.median(now, axis=0)
+        return bool(self._in_footprint(np.median(now, axis=0)[None], obj)[0])
+
+    def _in_footprint(self, points, obj):
+        """(n,) whether each image point (n, 2) lies where object obj was last seen whole
+        (_near_footprint's box); all False without a footprint."""
+        if obj not in self._footprint:
+            return np.zeros(len(points), bool)
+        lo, hi, velocity, frame = self._footprint[obj]
         # (Extrapolated at most the box's larger side: image velocities of a frame do not last.)
         reach = float(np.max(hi - lo))
         shift = np.clip(velocity * (self._frames - frame), -reach, reach)
         margin = 0.5 * (hi - lo)
-        return bool(np.all(centre >= lo - margin + np.minimum(shift, 0))
-                    and np.all(centre <= hi + margin + np.maximum(shift, 0)))
+        return (np.all(points >= lo - margin + np.minimum(shift, 0), axis=1)
+                & np.all(points <= hi + margin + np.maximum(shift, 0), axis=1))
 
     def _shares_motion(self, a_ids, b_ids, others=()):
         """Whether the tracks a_ids and b_ids move as one rigid body, and a_ids as no other:
@@ -1194,8 +1198,17 @@ class OnlineSegmenter:
         if not (prev >= 0).any():
             return held
         counts = np.bincount(prev[prev >= 0])
+        # Also one with fewer tracks than an object of the model order (_min_group) and no new
+        # tracks where it was last seen whole: fitted with the rest, a leaving box's last 7
+        # tracks made a group with 65 of the box beside it, which took a new id (enter-leave
+        # feature tracks, seed 69). One coming back from behind another is fitted with its
+        # new tracks there, which then keep its id.
+        few = self._min_group(int(in_view.sum()))
+        new_uv = self.window.X[-1][np.flatnonzero(in_view)[prev < 0]]
         vanishing = [o for o, n in enumerate(counts)
-                     if 0 < n < _MIN_MEMBERS and self._object_peak.get(o, 0) >= 2 * _MIN_MEMBERS]
+                     if self._object_peak.get(o, 0) >= 2 * _MIN_MEMBERS
+                     and (0 < n < _MIN_MEMBERS
+                          or (0 < n < few and np.count_nonzero(self._in_footprint(new_uv, o)) < _MIN_MEMBERS))]
         if vanishing:
             held[np.flatnonzero(in_view)[np.isin(prev, vanishing)]] = True
         return held
