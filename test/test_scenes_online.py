@@ -323,3 +323,13 @@ def test_a_leaving_box_down_to_its_last_few_tracks_keeps_its_id():
     scores, seg = _segment_frames(scene, feature_frames(scene, 68), False, lambda k: (k + 1) * 33_333_333)
     assert scores['id_switches'] == 0
     assert scores['misclassification'] <= 0.004, scores['misclassification']
+
+
+def test_a_far_box_back_from_behind_moving_unlike_the_near_one_gets_its_id_back():
+    # occlusion features seed 75: the far box is hidden down to one held track for 13 frames,
+    # in which its slow drift turns round (wobble); back, it is where it was last seen whole
+    # and moves as no other object, but not as it last did: it came back as a new object.
+    scene = build_scene('occlusion', seed=75)
+    scores, seg = _segment_frames(scene, feature_frames(scene, 86), False, lambda k: (k + 1) * 33_333_333)
+    assert scores['id_switches'] == 0
+    assert scores['misclassification'] <= 0.025, scores['misclassification']

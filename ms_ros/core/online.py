@@ -1017,6 +1017,8 @@ class OnlineSegmenter:
                 near = self._near_footprint(group, old)
                 if ((near and (self._shares_motion(group, tracks, others)
                                or (self._velocity_clear(group, old, others)
+                                   and self._one_body_or_apart(group, tracks))
+                               or (len(hidden) == 1 and self._moves_unlike(group, others)
                                    and self._one_body_or_apart(group, tracks))))
                         or (held.size and self._fits_subspace(group, held, T))):
                     fitted_obj[fitted_obj == new] = old
@@ -1033,6 +1035,22 @@ class OnlineSegmenter:
         steps = np.diff(X, axis=0).reshape(-1, 2)
         steps = steps[np.isfinite(steps).all(axis=1)]
         return np.median(steps, axis=0) if steps.shape[0] >= _MIN_MEMBERS else None
+
+    def _moves_unlike(self, group, others):
+        """Whether most tracks of a new object (ids `group`) move unlike every other object
+        of the fit (the track sets `others`) by _moves_as's velocity gate.
+
+        The one object hidden where a new object appears, which moves as none of the others,
+        is that object back, whatever its velocity when last seen: the far box of occlusion
+        features seed 75 turned its slow drift round (wobble) in the 13 frames it was hidden,
+        and came back as a new object (an id switch) by _velocity_clear."""
+        others = [o for o in others if o.size >= _MIN_MEMBERS]
+        if not others:
+            return False
+        win = self.window.ids
+        cols = np.searchsorted(win, group)
+        moves = self._moves_as(self.window.X, cols, [np.searchsorted(win, o) for o in others])
+        return bool(np.mean(~moves.any(axis=0)) > 0.5)
 
     def _velocity_clear(self, group, old, others):
         """Whether a new object (its tracks `group`) moves in the image clearly as the hidden
