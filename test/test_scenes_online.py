@@ -131,11 +131,15 @@ def test_a_far_box_coming_back_from_behind_keeps_its_id(monkeypatch):
     scores, _ = replay('occlusion', 23, frames=90, size=(640, 480))
     assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.02, scores['misclassification']
     # Without the shared subspace, its image velocity alone brings it back (_velocity_clear);
-    # without either it gets a new id.
+    # without that too, moving as no other object does (_moves_unlike); without any of them
+    # it gets a new id.
     monkeypatch.setattr(OnlineSegmenter, '_shares_motion', lambda self, *a, **k: False)
     scores, _ = replay('occlusion', 23, frames=90, size=(640, 480))
     assert scores['id_switches'] == 0
     monkeypatch.setattr(OnlineSegmenter, '_velocity_clear', lambda self, *a, **k: False)
+    scores, _ = replay('occlusion', 23, frames=90, size=(640, 480))
+    assert scores['id_switches'] == 0
+    monkeypatch.setattr(OnlineSegmenter, '_moves_unlike', lambda self, *a, **k: False)
     scores, _ = replay('occlusion', 23, frames=90, size=(640, 480))
     assert scores['id_switches'] >= 1                        # measured: 1, the far box's new id
 
