@@ -1204,9 +1204,11 @@ class OnlineSegmenter:
     def _held(self, win_ids, run):
         """Window columns whose label is held rather than refitted: the last tracked features of an
         object that was a full object once and now has fewer than _MIN_MEMBERS in view (leaving
-        the image, or hidden). So few tracks cannot be told apart by their subspace, and fitted
-        with the rest they are lumped with a neighbour or dragged a few of its features into a
-        spurious group; their tracks are unbroken since they were labelled, so they keep it.
+        the image, or hidden), or fewer than an object of the model order (_min_group) and no
+        new tracks where it was last seen whole (leaving). So few tracks cannot be told apart
+        by their subspace, and fitted with the rest they are lumped with a neighbour or dragged
+        a few of its features into a spurious group; their tracks are unbroken since they were
+        labelled, so they keep it.
         """
         held = np.zeros(win_ids.size, bool)
         if not self._object_peak or not self._member_ids.size:
