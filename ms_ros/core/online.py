@@ -315,16 +315,22 @@ def _mended_residual(rss, W, labels, refined, k, d=3):
     return fitted if fitted < _MENDED_CUT * rss else rss
 
 
+def _pair_merges(labels, k):
+    """Every (k - 1)-group labelling made from the k-group `labels` by merging two groups."""
+    for a in range(k):
+        for b in range(a + 1, k):
+            merged = np.where(labels == b, a, labels)
+            yield np.where(merged > b, merged - 1, merged)
+
+
 def _merge_start(W, labels, k, d=3):
     """(k - 1)-group labels from the k-group `labels`: each pair of groups merged and refined
     (K-subspaces steps), the lowest total distance (None if no pair refines)."""
     best = None
-    for a in range(k):
-        for b in range(a + 1, k):
-            merged = np.where(labels == b, a, labels)
-            lab, total = ksubspaces.refine_labels(W, np.where(merged > b, merged - 1, merged), k - 1, d)
-            if np.isfinite(total) and (best is None or total < best[1]):
-                best = (lab, total)
+    for merged in _pair_merges(labels, k):
+        lab, total = ksubspaces.refine_labels(W, merged, k - 1, d)
+        if np.isfinite(total) and (best is None or total < best[1]):
+            best = (lab, total)
     return None if best is None else best[0]
 
 
@@ -349,13 +355,11 @@ def _best_merge(W, labels, k, d=3, release=True):
         return lab, subspace.total_distance(D, lab) / n if n else np.inf, D
 
     best = None
-    for a in range(k):
-        for b in range(a + 1, k):
-            merged = np.where(labels == b, a, labels)
-            # (Only the best merge lets go of a captured part, below: the search stays cheap.)
-            cand = scored(_refined(W, np.where(merged > b, merged - 1, merged), k - 1, d, release=False))
-            if np.isfinite(cand[1]) and (best is None or cand[1] < best[1]):
-                best = cand
+    for merged in _pair_merges(labels, k):
+        # (Only the best merge lets go of a captured part, below: the search stays cheap.)
+        cand = scored(_refined(W, merged, k - 1, d, release=False))
+        if np.isfinite(cand[1]) and (best is None or cand[1] < best[1]):
+            best = cand
     if best is None:
         return None
     if release:
@@ -612,9 +616,9 @@ class OnlineSegmenter:
         self.epipolar_check = (camera_model == 'perspective' if epipolar_check is None
                                else bool(epipolar_check))
         # Labels start once this many successive fits agree on the number of objects (at most
-        # _FIRST_MODEL_WAIT fits and _FIRST_MODEL_WAIT_FRAMES frames late; n estimated only): the first window is the shortest, and
-        # a first model with one object too few hands its id to the wrong body when the next fit
-        # splits it (an id switch in the first frame).
+        # _FIRST_MODEL_WAIT fits and _FIRST_MODEL_WAIT_FRAMES frames late; n estimated only):
+        # the first window is the shortest, and a first model with one object too few hands its
+        # id to the wrong body when the next fit splits it (an id switch in the first frame).
         if int(first_model_fits) < 1:
             raise ValueError(f'first_model_fits must be >= 1, got {first_model_fits}')
         self.first_model_fits = int(first_model_fits)
@@ -1224,11 +1228,12 @@ class OnlineSegmenter:
         # feature tracks, seed 69). One coming back from behind another is fitted with its
         # new tracks there, which then keep its id.
         few = self._min_group(int(in_view.sum()))
-        new_uv = self.window.X[-1][np.flatnonzero(in_view)[prev < 0]]
-        vanishing = [o for o, n in enumerate(counts)
-                     if self._object_peak.get(o, 0) >= 2 * _MIN_MEMBERS
-                     and (0 < n < _MIN_MEMBERS
-                          or (0 < n < few and np.count_nonzero(self._in_footprint(new_uv, o)) < _MIN_MEMBERS))]
+        # (few is at least 2 _MIN_MEMBERS: the objects below it include those below _MIN_MEMBERS.)
+        once_whole = [o for o, n in enumerate(counts)
+                      if 0 < n < few and self._object_peak.get(o, 0) >= 2 * _MIN_MEMBERS]
+        new_uv = self.window.X[-1][np.flatnonzero(in_view)[prev < 0]] if once_whole else None
+        vanishing = [o for o in once_whole
+                     if counts[o] < _MIN_MEMBERS or np.count_nonzero(self._in_footprint(new_uv, o)) < _MIN_MEMBERS]
         if vanishing:
             held[np.flatnonzero(in_view)[np.isin(prev, vanishing)]] = True
         return held
@@ -1540,15 +1545,17 @@ class OnlineSegmenter:
         frames. Spans shorter than min_track_frames are left to the first test.
         """
         lengths = np.minimum(cur_run[todo], L)
-        todo, lengths = todo[lengths >= self.min_track_frames], lengths[lengths >= self.min_track_frames]
+        long_enough = lengths >= self.min_track_frames
+        todo, lengths = todo[long_enough], lengths[long_enough]
         if todo.size == 0:
             return labels
         out = labels.copy()
+        labelled = np.unique(labels[labels >= 0])
         for l in np.unique(lengths):
             rows = np.r_[L - l:L, 2 * L - l:2 * L]                 # the last l frames of W (eq. 1)
             Wl = W[rows]
             fits, objs = [], []
-            for obj in np.unique(labels[labels >= 0]):
+            for obj in labelled:
                 members = cols[(labels == obj) & (cur_run >= l)]
                 if members.size >= 2 * _MIN_MEMBERS:
                     fits.append((*_affine_basis(Wl[:, members], 3, self.noise_floor), members))
