@@ -97,6 +97,40 @@ def test_one_body_tells_a_split_box_from_two_boxes():
     assert geometry.one_body(a, []) is None
 
 
+def test_accepted_share_is_one_for_rigid_groups_and_drops_with_a_mixed_one():
+    rng = np.random.default_rng(3)
+    X, truth = _two_boxes(rng)
+    geometry = WindowGeometry(X, np.full(X.shape[1], 0.5))
+    assert geometry.accepted_share(truth) >= 0.97
+    # A third of box A in box B's group: B's F rejects them (or its own members).
+    mixed = truth.copy()
+    mixed[rng.choice(100, 33, replace=False)] = 1
+    assert geometry.accepted_share(mixed) <= geometry.accepted_share(truth) - 0.1
+    assert geometry.accepted_share(np.full(X.shape[1], -1)) == 0.0
+
+
+def test_the_k_cut_becomes_the_one_merged_from_a_split_box_when_its_groups_are_not_rigid():
+    # Close to the camera the affine fit's two-object cut can give part of box A to box B
+    # while its three-object cut keeps B whole and splits A (perspective-closeup seeds 41, 86):
+    # the pair of the three that one F explains, merged, is the better two-object cut.
+    from ms_ros.core.online import _epipolar_outcome
+    rng = np.random.default_rng(3)
+    X, truth = _two_boxes(rng)
+    mixed = truth.copy()
+    mixed[:100][X[-1, :100, 0] > np.median(X[-1, :100, 0])] = 1     # A's right half with B
+    fine = np.where(truth == 1, 2, 0)
+    fine[:100][X[-1, :100, 1] > np.median(X[-1, :100, 1])] = 1      # A cut in two, B whole
+    orders = {2: (mixed, 1.0, 0.5), 3: (fine, 0.9, 0.4)}
+    labels, out, rigid, _ = _epipolar_outcome(mixed, orders, (X, np.full(X.shape[1], 0.5)), near={1, 2, 3})
+    for got in (labels, out[2][0]):
+        assert max(np.mean(got == truth), np.mean(got == 1 - truth)) >= 0.99
+    assert rigid[2] is True
+    # Right two-object cuts are left alone.
+    labels, out, _, _ = _epipolar_outcome(truth, {2: (truth, 1.0, 0.5), 3: (fine, 0.9, 0.4)},
+                                          (X, np.full(X.shape[1], 0.5)), near={1, 2, 3})
+    assert np.array_equal(labels, truth) and np.array_equal(out[2][0], truth)
+
+
 def test_one_body_leaves_bodies_translating_alike_to_the_affine_tests():
     # Two boxes translating along one direction at different speeds share one F (the focus of
     # expansion): one F accepts both, so the epipolar test must not call them one body.

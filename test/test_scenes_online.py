@@ -112,6 +112,16 @@ def test_the_epipolar_check_keeps_a_near_box_whole_and_its_features_with_it():
     assert plain['misclassification'] >= 0.05, plain['misclassification']
 
 
+def test_a_near_box_the_two_object_cut_splits_is_made_whole_from_the_three_object_cut():
+    # Close-up seed 86: the boxes move so alike that the affine fit's two-object cut gave a
+    # fifth of box A to box B, and its three-object cut (B whole, A in two) won the model
+    # order over frames 14-46: 10.9 % wrong, 1.3 switches per 100 frames (measured). The pair
+    # of that cut one F explains, merged, is the two-object cut now (_one_body_merge).
+    scores, seg = replay('perspective-closeup', 86, frames=90, size=(640, 480), camera_model='perspective')
+    assert scores['misclassification'] <= 0.03, scores['misclassification']
+    assert scores['id_switches'] == 0 and seg.model_order == 2
+
+
 @pytest.mark.parametrize('seed', [1, 4])
 def test_features_redetected_on_a_lost_track_keep_its_object_in_transparent_clouds(seed):
     # The three clouds overlap in the image, so a new feature's image neighbours say little

@@ -109,6 +109,18 @@ class WindowGeometry:
         with np.errstate(invalid='ignore', divide='ignore'):
             return cost / (count * self.sigma ** 2)[None, :]
 
+    def accepted_share(self, labels):
+        """Share of the labelled tracks (seen in a pair every group can fit) that their own
+        group's geometry accepts: how nearly each group of `labels` is one rigid body."""
+        labels = np.asarray(labels)
+        objs = np.unique(labels[labels >= 0])
+        if objs.size == 0:
+            return 0.0
+        cost = self.costs([labels == o for o in objs])
+        own = cost[np.searchsorted(objs, labels[labels >= 0]), np.flatnonzero(labels >= 0)]
+        seen = np.isfinite(own)
+        return float(np.mean(own[seen] <= ACCEPT)) if seen.any() else 0.0
+
     def reassign(self, labels, rounds=3):
         """Labels (-1 = none, kept) with the features their group's geometry rejects moved to the
         group that accepts them (module docstring)."""

@@ -136,8 +136,9 @@ def _fit(factory, params, Xs, sigma, warm=None, tracks=None):
 
 def _epipolar_outcome(labels, orders, tracks, near=None):
     """A fit's labels and order candidates checked on the exact two-view geometry
-    (epipolar.WindowGeometry.reassign), {k: whether going from k to k + 1 objects splits a
-    group that is one rigid body by it} (_one_body_split), and the candidate counts checked:
+    (epipolar.WindowGeometry.reassign; a k-object cut less rigid than one merged from the
+    k + 1 cut replaced by it, _one_body_merge), {k: whether going from k to k + 1 objects splits a
+    group that is one rigid body by it} (_one_body_split, or the merge), and the candidate counts checked:
     those in `near` (the online order and its neighbours; None: all), as the order moves by
     one object at a time. Runs with the fit (in its worker)."""
     geometry = epipolar.WindowGeometry(*tracks)
@@ -149,6 +150,21 @@ def _epipolar_outcome(labels, orders, tracks, near=None):
             if k + 1 in orders:
                 rigid[k] = _one_body_split(orders[k][0], orders[k + 1][0], geometry)
         orders = dict(orders)
+        for k in counts:
+            # Close to the camera the affine k-object cut can give part of one body to another
+            # while the (k + 1)-object cut keeps that other whole and splits the first: the pair
+            # of it one F explains, merged, is the better k-object cut (close-up seeds 41, 86).
+            # Only for the steps the online order takes next (k + 1 in near).
+            if not (k + 1 in orders and k >= 2 and (near is None or k + 1 in near)):
+                continue
+            share = geometry.accepted_share(orders[k][0])
+            if share < 1.0 - _RIGID_MARGIN:
+                merged = _one_body_merge(orders[k + 1][0], k + 1, geometry)
+                if merged is not None and geometry.accepted_share(merged) > share + _RIGID_MARGIN:
+                    orders[k] = (merged,) + tuple(orders[k][1:])
+                    rigid[k] = True
+                    if int(np.unique(labels[labels >= 0]).size) == k:
+                        labels = geometry.reassign(merged)
         for k in counts:
             if near is None or k in near:
                 orders[k] = (geometry.reassign(orders[k][0]),) + tuple(orders[k][1:])
@@ -169,6 +185,33 @@ def _one_body_split(coarse, fine, geometry):
         return False
     others = [coarse == g for g in np.unique(coarse[coarse >= 0]) if g != parent]
     return bool(geometry.one_body(coarse == parent, others))
+
+
+# A k-object cut is replaced by one merged from the (k + 1)-object cut (_one_body_merge) only
+# when that raises the share of tracks their own group's F accepts by more than this; and the
+# merge is not tried on a cut whose groups are that close to rigid already (it costs a RANSAC
+# per frame pair and pair of groups: fit time on close-ups 37 -> 65 ms median when always tried,
+# 37 with this gate).
+_RIGID_MARGIN = 0.02
+
+
+def _one_body_merge(fine, k, geometry):
+    """The (k - 1)-group labelling made from the k-group `fine` by merging the one pair of its
+    groups that the epipolar geometry shows to be one rigid body (WindowGeometry.one_body
+    against the other groups), None when no pair, or more than one, is."""
+    groups = [fine == g for g in range(k)]
+    found = None
+    for a in range(k):
+        for b in range(a + 1, k):
+            if geometry.one_body(groups[a] | groups[b], [groups[g] for g in range(k) if g not in (a, b)]):
+                if found is not None:
+                    return None
+                found = (a, b)
+    if found is None:
+        return None
+    a, b = found
+    merged = np.where(fine == b, a, fine)
+    return np.where(merged > b, merged - 1, merged)
 
 
 def _refined(W, labels, k, d=3, release=True):
