@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ms_ros.core import epipolar, ksubspaces, subspace
+from ms_ros.core import epipolar, ksubspaces, metric_fusion, subspace
 from ms_ros.core.anchored_adjustment import adjust_kept_frames
 from ms_ros.core.association import ObjectAssociator
 from ms_ros.core.fit_process import FitProcess
@@ -694,6 +694,8 @@ class OnlineSegmenter:
         # frames: every 2 frames keeps the 30-frame rotation errors of a refit every frame.
         self._pose_models = {}
         self.pose_refit_every = 2
+        # Each general window fit's metric averaged with those of the shapes before it.
+        self.fuse_metric = True
         self.pose_residual_factor = 2.0
         # background: the batch fit runs in a worker thread ('thread' or True) or process
         # ('process': no GIL shared with the per-frame work) while frames keep being labelled
@@ -2076,6 +2078,14 @@ class OnlineSegmenter:
             unknown = R_w is None and (motion is None or member_ids is None)
             general = R_w is not None and motion is not None and motion.degenerate == 'general'
             depth = self._depth_info(member_ids, win_stamps, sigma) if general else None
+            fused = depth or 0.0
+            if general and model is not None and self.fuse_metric and self._hiding(int(obj)):
+                # The fit's metric averaged with the shapes' before it (metric_fusion).
+                motion, fused = metric_fusion.fuse(
+                    motion, metric_fusion.old_metric(model.ids, model.shape, member_ids, motion.shape),
+                    model.fused_weight, fused, self._pose_camera)
+                R_w = motion.rotations
+                translations[k] = published_translations(motion)[-1]
             weaker = model is not None and self._weaker_than(int(obj), model, R_w, motion, win_stamps,
                                                              member_ids, depth)
             if weaker:
@@ -2115,6 +2125,7 @@ class OnlineSegmenter:
                 if model is not None:
                     model.span = int(win_stamps.size)
                     model.depth_info = depth
+                    model.fused_weight = fused
                     self._pose_models[int(obj)] = model
                     # Its scale now, for posing a flat set of its points later.
                     self._pose_from_model(model, check, in_obj, int(obj))

@@ -384,6 +384,9 @@ class ShapeModel:
     span: int = 0            # frames of the window fit it came from
     # How strongly the fit's tracks showed their depth (depth_information of its complete tracks).
     depth_info: float = 0.0
+    # The information (depth_information) of the window fits whose metric its shape carries
+    # (metric_fusion.fuse).
+    fused_weight: float = 0.0
     # While kept: per posed frame (stamp, R (3, 3), s, c (2,)), image = s R[:2] @ shape + c.
     frames: list = field(default_factory=list)
     # The ids of the window fit's own points (the others were added while kept).
