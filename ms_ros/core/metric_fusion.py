@@ -10,16 +10,23 @@ last of them was the shape kept to pose the box while it was hidden, and its pos
 half the true rate (median 30-frame error 8.5 deg).
 
 The object does not change shape, so the fits are many noisy measurements of one metric:
-  1. the previous shape S_old, on the points it shares with the new fit's S_new, maps onto it
-     by an affine B (S_new ~ B S_old + t, least squares), when they share enough points, not a thin set;
+  1. the previous shape S_old, on the points it shares with the new fit's S_new (enough of
+     them, not a thin set), maps onto it by an affine B (S_new ~ B S_old + t), and back;
   2. S_old's metric read in S_new's coordinates is K_old = B^-T B^-1 (|x|^2 in S_old's axes),
-     at unit determinant (the fit's own scale stands); S_new's own is the identity;
-  3. the fused metric is their log-Euclidean weighted mean, K = exp(w/(w+1) log K_old) (the
-     mean of SPD matrices that treats a halved and a doubled depth alike), w the number of
-     fits fused so far (at most FUSED_FITS: the running mean forgets);
+     log-averaged with the one the map back gives (least squares shrinks a map along its
+     input's noisy directions; the two shrink in opposite senses), at unit determinant (the
+     fit's own scale stands); S_new's own is the identity;
+  3. the fused metric is their log-Euclidean weighted mean, K = exp(W/(W+w) log K_old) (the
+     mean of SPD matrices that treats a halved and a doubled depth alike), w the fit's depth
+     information (pose_tracking.depth_information), W the fused shape's, decayed by FORGET a
+     fit (the running mean forgets);
   4. the shape becomes K^1/2 S_new, each frame's projection rows s_f R_f[:2] K^-1/2 (the same
      images), made a scaled rotation again (_rotations_from_rows).
-On that scene the fused shapes' ratios were (1, 0.999, 0.93-0.95) over the same fits.
+On that scene the fused shapes' ratios were (1, 0.999, 0.93-0.95) over the same fits, and the
+far box's median error 8.5 -> 1.7 deg. OnlineSegmenter fuses only the fits of an object that
+is hiding (the shape it is kept with then carries the metric of its fits in view); averaged
+always, the fits of bodies in full view (which carry themselves) lost accuracy: a box of the
+three-bodies scene, seed 66, 0.4 -> 5.4 deg, the rod of planar-linear 1.4 -> 3.2 deg.
 Written by hand: no library averages metric upgrades across factorizations.
 """
 import numpy as np
