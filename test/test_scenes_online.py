@@ -364,3 +364,27 @@ def test_a_far_box_back_from_behind_moving_unlike_the_near_one_gets_its_id_back(
     scores, seg = _segment_frames(scene, feature_frames(scene, 86), False, lambda k: (k + 1) * 33_333_333)
     assert scores['id_switches'] == 0
     assert scores['misclassification'] <= 0.025, scores['misclassification']
+
+
+def test_a_hiding_box_keeps_its_shape_when_tracks_born_on_the_occluding_edge_misfit_it():
+    # Occlusion images seed 101, fits 3 frames late: the far box, half hidden, was posed from
+    # its kept shape at 0.06 px rms by 42 of its points, but the frame was judged with its
+    # tracks born since (some on the near box's edge, sliding along it) at 0.27 px against a
+    # bound of 0.21: the shape was dropped, and fits of the one face left in view turned the
+    # box 10 deg off over 20 frames (median 5.6 deg, measured). Half the points of the fit
+    # the shape came from now pose the frame on their own (0.2 deg).
+    scene = build_scene('occlusion', seed=101)
+    seg = _LateFits(3, camera_model=scene.camera.model)
+    out = []
+    try:
+        for k, (ids, u, v, sigma, labels) in enumerate(klt_frames(scene, 90)):
+            stamp = (k + 1) * 33_333_333
+            res = seg.process(ids, u, v, sigma, stamp=stamp)
+            if res is not None:
+                truth = dict(zip(ids.tolist(), labels.tolist()))
+                out.append(ReplayFrame(stamp, res.labels, np.array([truth[i] for i in res.ids.tolist()]),
+                                       dict(zip(res.object_ids.tolist(), res.rotations)), scene.poses(k)[0]))
+    finally:
+        seg.close()
+    per_object = {o['true']: o['median'] for o in score_replay(out)['pose_error_deg']['per_object']}
+    assert per_object[0] <= 1.5, per_object

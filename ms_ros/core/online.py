@@ -1743,11 +1743,19 @@ class OnlineSegmenter:
             return None
         if inc is None or inc[3] < (_POSE_MEMBERS if kept else 0.5 * n_obj) or not np.all(np.isfinite(inc[0])):
             return None
+        bound = self.pose_residual_factor * model.residual + model.sigma
         if kept:
             # Adjusted with the object's newer tracks, the frame is judged by how they all fit:
             # the few points of the shape left in view may fit a drifting pose well enough.
+            # Not so half the points of the fit the shape came from: they pose the frame on
+            # their own when the newer tracks misfit it (tracks born on an occluding edge
+            # slide along it; occlusion images seed 101 lost its far box's kept shape so).
+            plain = inc
             inc = self._extend_model(obj, model, check, in_obj, inc)
-        return inc if inc[2] <= self.pose_residual_factor * model.residual + model.sigma else None
+            if (inc[2] > bound and plain[2] <= bound
+                    and plain[3] >= max(_POSE_MEMBERS, 0.5 * model.fit_ids.size)):
+                inc = plain
+        return inc if inc[2] <= bound else None
 
     def _record_pose(self, obj, stamp, inc, model, check, in_obj):
         """Publish the rotation newest_pose found from model (inc), with its information."""
