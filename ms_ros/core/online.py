@@ -1748,12 +1748,15 @@ class OnlineSegmenter:
             # Adjusted with the object's newer tracks, the frame is judged by how they all fit:
             # the few points of the shape left in view may fit a drifting pose well enough.
             # Not so half the points of the fit the shape came from: they pose the frame on
-            # their own when the newer tracks misfit it (tracks born on an occluding edge
-            # slide along it; occlusion images seed 101 lost its far box's kept shape so).
+            # their own when newer tracks that never joined the shape misfit it (tracks born
+            # on an occluding edge slide along it; occlusion images seed 101 lost its far
+            # box's kept shape so). A shape that took in many (half as many as the fit's
+            # own) drifts with them: refitted (moving-camera features 66: 2.4 -> 3.7 deg kept).
             plain = inc
             inc = self._extend_model(obj, model, check, in_obj, inc)
             if (inc[2] > bound and plain[2] <= bound
-                    and plain[3] >= max(_POSE_MEMBERS, 0.5 * model.fit_ids.size)):
+                    and plain[3] >= max(_POSE_MEMBERS, 0.5 * model.fit_ids.size)
+                    and model.ids.size - model.fit_ids.size < 0.5 * model.fit_ids.size):
                 inc = plain
         return inc if inc[2] <= bound else None
 
