@@ -127,6 +127,17 @@ def test_a_hiding_box_keeps_the_metric_its_window_fits_showed_before(monkeypatch
     assert far_box_median() >= 5.0
 
 
+def test_a_short_window_adds_no_object_on_its_own_in_the_first_models_grace():
+    # Close-up seed 91: at frame 15 about 50 tracks were born at once (faces turning into
+    # view), the fit's span fell from 15 to 8 frames, and that window split box B (gain 7.9,
+    # bar 3) while the first model's count still followed each window: three objects for 13
+    # frames, 4.1 % wrong and 2.6 switches per 100 frames (measured). A window shorter than
+    # 0.75 of the first model's span is voted on as later windows are (0.5 %, no switch).
+    scores, seg = replay('perspective-closeup', 91, frames=90, size=(640, 480), camera_model='perspective')
+    assert scores['id_switches'] == 0 and seg.model_order == 2
+    assert scores['misclassification'] <= 0.02, scores['misclassification']
+
+
 def test_a_near_box_the_two_object_cut_splits_is_made_whole_from_the_three_object_cut():
     # Close-up seed 86: the boxes move so alike that the affine fit's two-object cut gave a
     # fifth of box A to box B, and its three-object cut (B whole, A in two) won the model

@@ -530,6 +530,9 @@ _EXTEND_FRAMES = 8
 # their window fits were poor), test_online's wobbling bodies 7-9e-3. A fixed std had to serve
 # both: offline (enter-leave, occlusion, 22 seeds), passes 34 at 0.01, 35 at 0.002, 37 at 0.001
 # and 0.0005, while the wobbling bodies went 0.5-0.8 -> 2.1-3.2 deg at 0.002.
+# During the first model's grace, a window shorter than this share of the first model's span
+# adds no object without the votes of later fits.
+_GRACE_SPAN = 0.75
 _KEPT_ACCEL_FACTOR = 2.0
 _KEPT_ACCEL_MIN = 5e-4
 _KEPT_ACCEL_MAX = 0.01
@@ -755,6 +758,7 @@ class OnlineSegmenter:
         self._footprint = {}                       # object id -> (lo, hi, image velocity, frame): _record_footprints
         self._last_velocity = {}                   # object id -> its image velocity when last seen (px/frame)
         self._order_since = 0                      # frame of the first model
+        self._first_span = 0                       # and the span of its fit
         self._fit_frame = 0                        # frame whose window the last adopted fit saw
         self._fits_since_order = 0                 # fits adopted since the first model
         self._object_peak = {}                     # object id -> most features a fit gave it
@@ -1487,12 +1491,17 @@ class OnlineSegmenter:
             # One object at a time: each added object has to earn its own persistence.
             k_w, strong = self._order + 1, gains.get(self._order, 0.0) >= 4.0 * self.order_gain
         grace = self._first_model_grace()
+        if grace and self._order is not None and k_w > self._order and T < _GRACE_SPAN * self._first_span:
+            # A window much shorter than the first model's (many tracks born at once) does not
+            # add an object on its own during the grace: it is voted on as later (close-up 91).
+            grace = False
         if self._order is not None:
             self._fits_since_order += 1
         if self._order is None or k_w == self._order or grace:
             # (During the first frames of a model nothing is settled yet: follow the window.)
             if self._order is None:
                 self._order_since = self._frames   # when it starts to label (an early first fit saw less)
+                self._first_span = T
             self._order, self._order_vote = k_w, (None, 0, 0)
         else:
             prop, count, first = self._order_vote
