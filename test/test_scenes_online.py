@@ -132,9 +132,26 @@ def test_a_short_window_adds_no_object_on_its_own_in_the_first_models_grace():
     # view), the fit's span fell from 15 to 8 frames, and that window split box B (gain 7.9,
     # bar 3) while the first model's count still followed each window: three objects for 13
     # frames, 4.1 % wrong and 2.6 switches per 100 frames (measured). A window shorter than
-    # 0.75 of the first model's span is voted on as later windows are (0.5 %, no switch).
+    # 0.75 of the longest span fitted in the grace is voted on as later windows are (0.5 %, no
+    # switch). With fits 2 frames late (real time) the first model came from an 8-frame fit,
+    # and only the longer fits of its grace (12, 14 frames) show the 8-frame one as short.
     scores, seg = replay('perspective-closeup', 91, frames=90, size=(640, 480), camera_model='perspective')
     assert scores['id_switches'] == 0 and seg.model_order == 2
+    assert scores['misclassification'] <= 0.02, scores['misclassification']
+    scene = build_scene('perspective-closeup', seed=91)
+    late = _LateFits(2, camera_model='perspective', compute_poses=False)
+    out = []
+    try:
+        for k, (ids, u, v, sigma, labels) in enumerate(feature_frames(scene, 90)):
+            res = late.process(ids, u, v, sigma, stamp=(k + 1) * 33_333_333)
+            if res is not None:
+                truth = dict(zip(ids.tolist(), labels.tolist()))
+                out.append(ReplayFrame((k + 1) * 33_333_333, res.labels,
+                                       np.array([truth[i] for i in res.ids.tolist()]), {}, None))
+    finally:
+        late.close()
+    scores = score_replay(out)
+    assert scores['id_switches'] == 0, scores['id_switches']
     assert scores['misclassification'] <= 0.02, scores['misclassification']
 
 

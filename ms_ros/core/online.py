@@ -530,8 +530,8 @@ _EXTEND_FRAMES = 8
 # their window fits were poor), test_online's wobbling bodies 7-9e-3. A fixed std had to serve
 # both: offline (enter-leave, occlusion, 22 seeds), passes 34 at 0.01, 35 at 0.002, 37 at 0.001
 # and 0.0005, while the wobbling bodies went 0.5-0.8 -> 2.1-3.2 deg at 0.002.
-# During the first model's grace, a window shorter than this share of the first model's span
-# adds no object without the votes of later fits.
+# During the first model's grace, a window shorter than this share of the longest span fitted
+# since the first model adds no object without the votes of later fits.
 _GRACE_SPAN = 0.75
 _KEPT_ACCEL_FACTOR = 2.0
 _KEPT_ACCEL_MIN = 5e-4
@@ -758,7 +758,7 @@ class OnlineSegmenter:
         self._footprint = {}                       # object id -> (lo, hi, image velocity, frame): _record_footprints
         self._last_velocity = {}                   # object id -> its image velocity when last seen (px/frame)
         self._order_since = 0                      # frame of the first model
-        self._first_span = 0                       # and the span of its fit
+        self._first_span = 0                       # and the longest fit span of its grace
         self._fit_frame = 0                        # frame whose window the last adopted fit saw
         self._fits_since_order = 0                 # fits adopted since the first model
         self._object_peak = {}                     # object id -> most features a fit gave it
@@ -1491,9 +1491,12 @@ class OnlineSegmenter:
             # One object at a time: each added object has to earn its own persistence.
             k_w, strong = self._order + 1, gains.get(self._order, 0.0) >= 4.0 * self.order_gain
         grace = self._first_model_grace()
+        if grace:
+            self._first_span = max(self._first_span, int(T))
         if grace and self._order is not None and k_w > self._order and T < _GRACE_SPAN * self._first_span:
-            # A window much shorter than the first model's (many tracks born at once) does not
-            # add an object on its own during the grace: it is voted on as later (close-up 91).
+            # A window much shorter than the longest of the first model's grace (many tracks
+            # born at once) does not add an object on its own: it is voted on as later ones
+            # are (close-up 91).
             grace = False
         if self._order is not None:
             self._fits_since_order += 1
