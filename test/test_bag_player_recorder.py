@@ -173,12 +173,12 @@ def test_rate_zero_waits_for_the_acknowledgement_of_each_frame(ctx, tmp_path):
     echo.destroy_node()
 
 
-def _real_time_player(ctx, tmp_path):
-    """(player at rate 1 without /clock on a fresh test bag, an executor spinning it)."""
+def _real_time_player(ctx, tmp_path, rate=1.0):
+    """(player at `rate` without /clock on a fresh test bag, an executor spinning it)."""
     src = tmp_path / 'src'
     _write_bag(src)
     player = BagPlayer(context=ctx, parameter_overrides=[
-        Parameter('bag', value=str(src)), Parameter('rate', value=1.0),
+        Parameter('bag', value=str(src)), Parameter('rate', value=float(rate)),
         Parameter('publish_clock', value=False)])
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(player)
@@ -219,8 +219,9 @@ def test_real_time_player_sleeps_until_each_message_is_due(ctx, tmp_path):
 def test_a_spurious_timer_call_leaves_the_wait_alone(ctx, tmp_path):
     """A second timer callback before the next message is due (rclpy's EventsExecutor makes them)
     neither publishes nor resets the timer: each reset fed another spurious call, and the player
-    spun in that loop for the rest of the bag."""
-    player, ex = _real_time_player(ctx, tmp_path)
+    spun in that loop for the rest of the bag. At rate 0.25 (200 ms between frames): a start
+    that took over 50 ms on a busy machine had made the second frame due at once."""
+    player, ex = _real_time_player(ctx, tmp_path, rate=0.25)
 
     class CountingTimer:
         def __init__(self, timer):
@@ -246,7 +247,7 @@ def test_a_spurious_timer_call_leaves_the_wait_alone(ctx, tmp_path):
     for _ in range(5):
         player._on_timer()                # spurious: nothing is due yet
     assert player.messages_published == published and timer.resets == 1
-    assert 0.03 < timer.time_until_next_call() * 1e-9 <= 0.05
+    assert 0.0 < timer.time_until_next_call() * 1e-9 <= 0.2
     assert _spin_until(ex, lambda: player.done)
     assert player.frames == N_FRAMES
     player.destroy_node()
