@@ -26,21 +26,30 @@ def replay(name, seed, frames=FRAMES, size=(320, 240), poses=False, **params):
                            lambda k: (k + 1) * 33_333_333, **params)
 
 
-def _segment_frames(scene, frames, poses, stamp_of, **params):
+def _segment_frames(scene, frames, poses, stamp_of, segmenter=None, **params):
     """(score_replay, segmenter) of OnlineSegmenter fed `frames` of `scene`; frame k stamped
-    stamp_of(k); poses: computed at the scene's camera model and scored."""
+    stamp_of(k); poses: computed at the scene's camera model and scored. segmenter: a callable
+    of the keyword arguments making the segmenter (closed after the frames), None for
+    OnlineSegmenter with fits in line."""
     if poses:
         params.setdefault('camera_model', scene.camera.model)
-    seg = OnlineSegmenter(background='off', compute_poses=poses, **params)
+    if segmenter is None:
+        seg = OnlineSegmenter(background='off', compute_poses=poses, **params)
+    else:
+        seg = segmenter(compute_poses=poses, **params)
     out = []
-    for k, (ids, u, v, sigma, labels) in enumerate(frames):
-        stamp = stamp_of(k)
-        res = seg.process(ids, u, v, sigma, stamp=stamp)
-        if res is not None:
-            truth = dict(zip(ids.tolist(), labels.tolist()))
-            est = dict(zip(res.object_ids.tolist(), res.rotations)) if poses else {}
-            out.append(ReplayFrame(stamp, res.labels, np.array([truth[i] for i in res.ids.tolist()]),
-                                   est, scene.poses(k)[0] if poses else None))
+    try:
+        for k, (ids, u, v, sigma, labels) in enumerate(frames):
+            stamp = stamp_of(k)
+            res = seg.process(ids, u, v, sigma, stamp=stamp)
+            if res is not None:
+                truth = dict(zip(ids.tolist(), labels.tolist()))
+                est = dict(zip(res.object_ids.tolist(), res.rotations)) if poses else {}
+                out.append(ReplayFrame(stamp, res.labels, np.array([truth[i] for i in res.ids.tolist()]),
+                                       est, scene.poses(k)[0] if poses else None))
+    finally:
+        if segmenter is not None:
+            seg.close()
     return score_replay(out), seg
 
 
@@ -139,18 +148,8 @@ def test_a_short_window_adds_no_object_on_its_own_in_the_first_models_grace():
     assert scores['id_switches'] == 0 and seg.model_order == 2
     assert scores['misclassification'] <= 0.02, scores['misclassification']
     scene = build_scene('perspective-closeup', seed=91)
-    late = _LateFits(2, camera_model='perspective', compute_poses=False)
-    out = []
-    try:
-        for k, (ids, u, v, sigma, labels) in enumerate(feature_frames(scene, 90)):
-            res = late.process(ids, u, v, sigma, stamp=(k + 1) * 33_333_333)
-            if res is not None:
-                truth = dict(zip(ids.tolist(), labels.tolist()))
-                out.append(ReplayFrame((k + 1) * 33_333_333, res.labels,
-                                       np.array([truth[i] for i in res.ids.tolist()]), {}, None))
-    finally:
-        late.close()
-    scores = score_replay(out)
+    scores, _ = _segment_frames(scene, feature_frames(scene, 90), False, lambda k: (k + 1) * 33_333_333,
+                                segmenter=lambda **p: _LateFits(2, **p), camera_model='perspective')
     assert scores['id_switches'] == 0, scores['id_switches']
     assert scores['misclassification'] <= 0.02, scores['misclassification']
 
@@ -402,17 +401,7 @@ def test_a_hiding_box_keeps_its_shape_when_tracks_born_on_the_occluding_edge_mis
     # box 10 deg off over 20 frames (median 5.6 deg, measured). Half the points of the fit
     # the shape came from now pose the frame on their own (0.2 deg).
     scene = build_scene('occlusion', seed=101)
-    seg = _LateFits(3, camera_model=scene.camera.model)
-    out = []
-    try:
-        for k, (ids, u, v, sigma, labels) in enumerate(klt_frames(scene, 90)):
-            stamp = (k + 1) * 33_333_333
-            res = seg.process(ids, u, v, sigma, stamp=stamp)
-            if res is not None:
-                truth = dict(zip(ids.tolist(), labels.tolist()))
-                out.append(ReplayFrame(stamp, res.labels, np.array([truth[i] for i in res.ids.tolist()]),
-                                       dict(zip(res.object_ids.tolist(), res.rotations)), scene.poses(k)[0]))
-    finally:
-        seg.close()
-    per_object = {o['true']: o['median'] for o in score_replay(out)['pose_error_deg']['per_object']}
+    scores, _ = _segment_frames(scene, klt_frames(scene, 90), True, lambda k: (k + 1) * 33_333_333,
+                                segmenter=lambda **p: _LateFits(3, **p))
+    per_object = {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}
     assert per_object[0] <= 1.5, per_object

@@ -36,7 +36,8 @@ from ms_ros.core.shape_motion import ObjectMotion, _rotations_from_rows
 # The weight a fused metric keeps from one fit to the next (a fit lands every 2-3 frames).
 FORGET = 0.9
 # Fewest points a new fit must share with the previous shape to register on it, and the
-# largest condition number of the registration (a flat or thin shared set fixes B poorly).
+# largest condition number of the registration either way (two fits that far apart are not
+# two noisy views of one metric).
 MIN_SHARED = 10
 MAX_CONDITION = 10.0
 # Nor a shared set thinner than this in its least direction against its largest (a rod, one
@@ -44,9 +45,9 @@ MAX_CONDITION = 10.0
 MIN_THICKNESS = 0.25
 
 
-def _symmetric_power(K, p):
+def _symmetric_powers(K, *powers):
     w, E = np.linalg.eigh(K)
-    return (E * w ** p) @ E.T
+    return [(E * w ** p) @ E.T for p in powers]
 
 
 def _log_spd(K):
@@ -103,7 +104,7 @@ def fuse(motion, K_old, old_weight, weight, camera='weak-perspective'):
         return motion, weight
     old_weight = FORGET * old_weight
     K = _exp_sym(old_weight / (old_weight + weight) * _log_spd(K_old))
-    T, T_inv = _symmetric_power(K, 0.5), _symmetric_power(K, -0.5)
+    T, T_inv = _symmetric_powers(K, 0.5, -0.5)
     R, s = np.asarray(motion.rotations, float), np.asarray(motion.scales, float)
     rows = s[:, None, None] * R[:, :2] @ T_inv                      # (F, 2, 3), same images
     R_f, s_f = _rotations_from_rows(np.concatenate([rows[:, 0], rows[:, 1]], axis=0))

@@ -150,6 +150,7 @@ def _epipolar_outcome(labels, orders, tracks, near=None):
             if k + 1 in orders:
                 rigid[k] = _one_body_split(orders[k][0], orders[k + 1][0], geometry)
         orders = dict(orders)
+        merged_counts = set()
         for k in counts:
             # Close to the camera the affine k-object cut can give part of one body to another
             # while the (k + 1)-object cut keeps that other whole and splits the first: the pair
@@ -163,12 +164,15 @@ def _epipolar_outcome(labels, orders, tracks, near=None):
                 if merged is not None and geometry.accepted_share(merged) > share + _RIGID_MARGIN:
                     orders[k] = (merged,) + tuple(orders[k][1:])
                     rigid[k] = True
-                    if int(np.unique(labels[labels >= 0]).size) == k:
-                        labels = geometry.reassign(merged)
+                    merged_counts.add(k)
         for k in counts:
             if near is None or k in near:
                 orders[k] = (geometry.reassign(orders[k][0]),) + tuple(orders[k][1:])
                 done.add(k)
+        n_fit = int(np.unique(labels[labels >= 0]).size)
+        if n_fit in merged_counts:
+            # The fit chose that count: its labels are the merged cut, reassigned.
+            labels = orders[n_fit][0] if n_fit in done else geometry.reassign(orders[n_fit][0])
     return labels, orders, rigid, done
 
 
@@ -207,11 +211,7 @@ def _one_body_merge(fine, k, geometry):
                 if found is not None:
                     return None
                 found = (a, b)
-    if found is None:
-        return None
-    a, b = found
-    merged = np.where(fine == b, a, fine)
-    return np.where(merged > b, merged - 1, merged)
+    return None if found is None else _merged(fine, *found)
 
 
 def _refined(W, labels, k, d=3, release=True):
@@ -358,12 +358,17 @@ def _mended_residual(rss, W, labels, refined, k, d=3):
     return fitted if fitted < _MENDED_CUT * rss else rss
 
 
+def _merged(labels, a, b):
+    """`labels` with group b merged into group a (a < b) and the groups above b renumbered."""
+    merged = np.where(labels == b, a, labels)
+    return np.where(merged > b, merged - 1, merged)
+
+
 def _pair_merges(labels, k):
     """Every (k - 1)-group labelling made from the k-group `labels` by merging two groups."""
     for a in range(k):
         for b in range(a + 1, k):
-            merged = np.where(labels == b, a, labels)
-            yield np.where(merged > b, merged - 1, merged)
+            yield _merged(labels, a, b)
 
 
 def _merge_start(W, labels, k, d=3):
@@ -530,12 +535,12 @@ _EXTEND_FRAMES = 8
 # their window fits were poor), test_online's wobbling bodies 7-9e-3. A fixed std had to serve
 # both: offline (enter-leave, occlusion, 22 seeds), passes 34 at 0.01, 35 at 0.002, 37 at 0.001
 # and 0.0005, while the wobbling bodies went 0.5-0.8 -> 2.1-3.2 deg at 0.002.
-# During the first model's grace, a window shorter than this share of the longest span fitted
-# since the first model adds no object without the votes of later fits.
-_GRACE_SPAN = 0.75
 _KEPT_ACCEL_FACTOR = 2.0
 _KEPT_ACCEL_MIN = 5e-4
 _KEPT_ACCEL_MAX = 0.01
+# During the first model's grace, a window shorter than this share of the longest span fitted
+# since the first model adds no object without the votes of later fits.
+_GRACE_SPAN = 0.75
 # A fit over the pose history (_over_history) replaces the window's unless it reprojects worse
 # than this many times the window fit's rms error (plus SIGMA_FLOOR).
 _HISTORY_RESIDUAL = 1.5
@@ -697,8 +702,6 @@ class OnlineSegmenter:
         # frames: every 2 frames keeps the 30-frame rotation errors of a refit every frame.
         self._pose_models = {}
         self.pose_refit_every = 2
-        # Each general window fit's metric averaged with those of the shapes before it.
-        self.fuse_metric = True
         self.pose_residual_factor = 2.0
         # background: the batch fit runs in a worker thread ('thread' or True) or process
         # ('process': no GIL shared with the per-frame work) while frames keep being labelled
@@ -758,7 +761,7 @@ class OnlineSegmenter:
         self._footprint = {}                       # object id -> (lo, hi, image velocity, frame): _record_footprints
         self._last_velocity = {}                   # object id -> its image velocity when last seen (px/frame)
         self._order_since = 0                      # frame of the first model
-        self._first_span = 0                       # and the longest fit span of its grace
+        self._grace_span = 0                       # longest fit span since it, in its grace
         self._fit_frame = 0                        # frame whose window the last adopted fit saw
         self._fits_since_order = 0                 # fits adopted since the first model
         self._object_peak = {}                     # object id -> most features a fit gave it
@@ -1492,8 +1495,8 @@ class OnlineSegmenter:
             k_w, strong = self._order + 1, gains.get(self._order, 0.0) >= 4.0 * self.order_gain
         grace = self._first_model_grace()
         if grace:
-            self._first_span = max(self._first_span, int(T))
-        if grace and self._order is not None and k_w > self._order and T < _GRACE_SPAN * self._first_span:
+            self._grace_span = max(self._grace_span, int(T))
+        if grace and self._order is not None and k_w > self._order and T < _GRACE_SPAN * self._grace_span:
             # A window much shorter than the longest of the first model's grace (many tracks
             # born at once) does not add an object on its own: it is voted on as later ones
             # are (close-up 91).
@@ -1504,7 +1507,7 @@ class OnlineSegmenter:
             # (During the first frames of a model nothing is settled yet: follow the window.)
             if self._order is None:
                 self._order_since = self._frames   # when it starts to label (an early first fit saw less)
-                self._first_span = T
+                self._grace_span = T
             self._order, self._order_vote = k_w, (None, 0, 0)
         else:
             prop, count, first = self._order_vote
@@ -2102,8 +2105,9 @@ class OnlineSegmenter:
             general = R_w is not None and motion is not None and motion.degenerate == 'general'
             depth = self._depth_info(member_ids, win_stamps, sigma) if general else None
             fused = depth or 0.0
-            if general and model is not None and self.fuse_metric and self._hiding(int(obj)):
-                # The fit's metric averaged with the shapes' before it (metric_fusion).
+            if general and model is not None and self._hiding(int(obj)):
+                # A hiding object's fit: its metric averaged with the shapes' before it
+                # (metric_fusion; the shape it is kept with then carries its fits in view).
                 motion, fused = metric_fusion.fuse(
                     motion, metric_fusion.old_metric(model.ids, model.shape, member_ids, motion.shape),
                     model.fused_weight, fused, self._pose_camera)
