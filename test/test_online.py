@@ -981,6 +981,37 @@ def test_a_strong_gain_adds_an_object_despite_the_silhouette_of_three_groups():
     assert seg._window_order(orders(0.80, rss3), N, T)[0] == 3
 
 
+def test_a_split_into_two_halves_far_apart_in_the_image_needs_less_gain():
+    # Enter-leave's entering and leaving boxes drift alike: their split gains 2-3 over a window
+    # (the bar 3), but their tracks lie 45-70 neighbour spacings apart, and over 72 feature
+    # runs no split of one body with halves 10 spacings apart gained 2. Such a split needs 2/3
+    # of the bar; one whose halves are neighbours still needs all of it.
+    from ms_ros.core.online import _APART_BAR, _group_residuals, _split_apartness
+    rng = np.random.default_rng(5)
+    T, n = 12, 40
+    X = np.concatenate([rng.normal(size=(T, n, 2)) * 3.0 + [100.0 + 200.0 * b, 200.0] for b in range(3)], axis=1)
+    truth = np.repeat([0, 1, 2], n)
+    coarse, fine = np.minimum(truth, 1), truth
+    apart = _split_apartness({2: (coarse,), 3: (fine,)}, X[-1])
+    assert apart[2] > 10.0
+    mixed = rng.permutation(fine)                       # the same sizes, the halves interleaved
+    assert _split_apartness({2: (np.minimum(mixed, 1),), 3: (mixed,)}, X[-1])[2] < 3.0
+    W = np.concatenate([X[..., 0], X[..., 1]], axis=0)
+    N = 3 * n
+    seg = OnlineSegmenter()                    # the first model: bar = 1.5 order_gain
+    bar = 1.5 * seg.order_gain
+    g = 0.5 * (1.0 + _APART_BAR) * bar         # between the apart split's bar and the full one
+    out = {}
+    for k, lab in {1: np.zeros(N, np.int64), 2: coarse, 3: fine}.items():
+        out[k] = (lab, _mean_subspace_distance(W, lab, k), {1: 0.0, 2: 0.9, 3: 0.9}[k], _group_residuals(W, lab, k), None)
+    rss3 = out[2][1] * N / (N + 4.0 * g)
+    out[3] = (fine, rss3) + out[3][2:]
+    k, _, gains, _, _ = seg._window_order(dict(out), N, T)
+    assert abs(gains[2] - g) < 1e-6 and k == 2
+    assert seg._window_order(dict(out), N, T, apart={2: 50.0})[0] == 3
+    assert seg._window_order(dict(out), N, T, apart={2: 5.0})[0] == 2
+
+
 def _joining_factory(scene, join):
     """Oracle factory whose n-th fit (from 1) joins true bodies 1 and 2 when join(n) holds."""
     truth_by_u = _truth_by_u(scene)

@@ -251,6 +251,11 @@ def test_objects_apart_are_not_merged_on_a_short_common_history(monkeypatch):
     assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.02, scores['misclassification']
     monkeypatch.setattr(OnlineSegmenter, '_merge_unproven', lambda self, *a: False)
     scores, _ = replay_images('enter-leave', 2, tracker=UNRETIRED_TRACKS)
+    # Their tracks lie far apart in the image, which alone keeps them apart now (_APART_GAP).
+    assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.02, scores['misclassification']
+    from ms_ros.core import online
+    monkeypatch.setattr(online, '_APART_GAP', np.inf)
+    scores, _ = replay_images('enter-leave', 2, tracker=UNRETIRED_TRACKS)
     assert scores['id_switches'] >= 1 and scores['misclassification'] >= 0.03
 
 
@@ -345,6 +350,25 @@ class _LateFits(OnlineSegmenter):
         if self._pending is None or self._frames - self._pending[1][5] < self.lag:
             return False
         return super()._collect(wait=True)
+
+
+def test_an_entering_and_a_leaving_box_that_drift_alike_are_two_objects(monkeypatch):
+    # Enter-leave feature tracks seed 104, fits 3 frames late: the entering and the leaving box
+    # drift the same way, and their split gained 2.0-3.3 over the windows of frames 12-46
+    # against the bar of 3 (and over some of them was taken for model mismatch): one object
+    # for 30 frames, 9.4 % wrong and a switch (measured). Their halves lie 50-70 neighbour
+    # spacings apart in the image, which no split of one body does: 0.9 %, no switch.
+    from ms_ros.core import online
+    scene = build_scene('enter-leave', seed=104)
+
+    def run():
+        return _segment_frames(scene, feature_frames(scene, 90), False, lambda k: (k + 1) * 33_333_333,
+                               segmenter=lambda **p: _LateFits(3, **p))[0]
+    scores = run()
+    assert scores['id_switches'] == 0, scores['id_switches']
+    assert scores['misclassification'] <= 0.02, scores['misclassification']
+    monkeypatch.setattr(online, '_APART_GAP', np.inf)
+    assert run()['misclassification'] >= 0.05
 
 
 def test_the_first_labels_wait_for_agreeing_fits_counted_in_fits_not_frames():

@@ -109,13 +109,13 @@ BACKGROUND_MODES = (False, True, None, 'off', 'thread', 'process')
 
 
 def _fit(factory, params, Xs, sigma, warm=None, tracks=None):
-    """(labels, rank, seconds, order candidates, rigid splits, candidates checked) of one batch
-    segmentation, or the exception it raised.
+    """(labels, rank, seconds, order candidates, rigid splits, candidates checked, apart splits)
+    of one batch segmentation, or the exception it raised.
 
     warm: extra fit() arguments of a warm start (init_labels, init_rank; sim only). tracks:
     ((whole-window trajectories, pixel sigma) of the fitted features, candidate counts to
     check) for the epipolar check (perspective; _epipolar_outcome), else None: no rigid
-    splits ({}), nothing checked (None)."""
+    splits ({}), nothing checked (None). Apart splits: _split_apartness at the window's newest frame."""
     t0 = time.perf_counter()
     try:
         seg = factory(**params)
@@ -129,7 +129,8 @@ def _fit(factory, params, Xs, sigma, warm=None, tracks=None):
         rigid, checked = {}, None
         if tracks is not None:
             labels, orders, rigid, checked = _epipolar_outcome(labels, orders, *tracks)
-        return labels, getattr(seg, 'rank_', None), time.perf_counter() - t0, orders, rigid, checked
+        apart = _split_apartness(orders, Xs[-1]) if orders else {}
+        return labels, getattr(seg, 'rank_', None), time.perf_counter() - t0, orders, rigid, checked, apart
     except (ValueError, ArithmeticError, np.linalg.LinAlgError, RuntimeError) as exc:
         return exc
 
@@ -176,6 +177,26 @@ def _epipolar_outcome(labels, orders, tracks, near=None):
     return labels, orders, rigid, done
 
 
+def _split_apartness(orders, P):
+    """{k: how far apart in the image lie the two halves of the group that the (k + 1)-object
+    candidate splits from the k-object one}: the gap between their nearest tracks, in units of
+    the tracks' own median spacing to their nearest neighbour (the larger of the two halves'),
+    at the positions P (N, 2) of the window's newest frame."""
+    out = {}
+    for k in [k for k in orders if k != 'noise' and k + 1 in orders]:
+        fine = orders[k + 1][0]
+        parent, parent_of = _split_parent(orders[k][0], fine, k + 1)
+        if parent is None:
+            continue
+        halves = [P[fine == g] for g in np.flatnonzero(parent_of == parent)[:2]]
+        if min(len(h) for h in halves) < 2 or not all(np.isfinite(h).all() for h in halves):
+            continue
+        trees = [cKDTree(h) for h in halves]
+        spacing = max(float(np.median(t.query(h, k=2)[0][:, 1])) for t, h in zip(trees, halves))
+        out[k] = float(trees[0].query(halves[1])[0].min()) / max(spacing, 1e-9)
+    return out
+
+
 def _one_body_split(coarse, fine, geometry):
     """Whether the fine labelling splits a coarse group that its epipolar geometry shows to be
     one rigid body (epipolar.WindowGeometry.one_body, over the fit's features). Under
@@ -190,6 +211,15 @@ def _one_body_split(coarse, fine, geometry):
     others = [coarse == g for g in np.unique(coarse[coarse >= 0]) if g != parent]
     return bool(geometry.one_body(coarse == parent, others))
 
+
+# Two bodies that move alike over a window (enter-leave's entering and leaving boxes drift the
+# same way) gain hardly more from their split than noise does (2-3, the bar 3), but lie apart in
+# the image, as a split of one body by noise does not: over 12 scenes x 6 seeds of feature tracks
+# (in line), of 5831 window splits of one body 17 had halves 3 or more spacings apart and none
+# of those gained 2; the entering / leaving splits lie 45-70 apart. Such a split needs
+# _APART_BAR of the bar.
+_APART_GAP = 10.0
+_APART_BAR = 2.0 / 3.0
 
 # A k-object cut is replaced by one merged from the (k + 1)-object cut (_one_body_merge) only
 # when that raises the share of tracks their own group's F accepts by more than this; and the
@@ -979,10 +1009,10 @@ class OnlineSegmenter:
             self.segmenter_errors += 1
             self.last_error = f'{type(outcome).__name__}: {outcome}'
             return False
-        labels, self._rank, self._segment_seconds, orders, rigid, checked = outcome
+        labels, self._rank, self._segment_seconds, orders, rigid, checked, apart = outcome
         if orders and self.n_objects is None:
             n_fit = int(np.unique(labels[labels >= 0]).size)
-            labels = self._consistent_order(labels, orders, ids_sel, T, rigid)
+            labels = self._consistent_order(labels, orders, ids_sel, T, rigid, apart)
             if checked is not None and self._order != n_fit and self._order not in checked:
                 # The order jumped past the candidates the worker checked (rare): check here.
                 X = self.window.trajectories(ids_sel)
@@ -1290,7 +1320,7 @@ class OnlineSegmenter:
             held[np.flatnonzero(in_view)[np.isin(prev, vanishing)]] = True
         return held
 
-    def _window_order(self, orders, N, T, allow_one=False, rigid=None):
+    def _window_order(self, orders, N, T, allow_one=False, rigid=None, apart=None):
         """(object count this window supports, whether the evidence is strong).
 
         Going from k to k+1 objects must lower the total squared distance to the subspaces by
@@ -1298,7 +1328,8 @@ class OnlineSegmenter:
         to noise alone would, the noise taken from the best fit, and leave no group smaller
         than an object (mean + 3 directions) or, unless it gains four times that, a much
         worse silhouette. The tau rule of the batch segmenter compares mean residuals only,
-        which noise dominates in short windows.
+        which noise dominates in short windows. A split into two halves far apart in the image
+        (apart: _split_apartness, at least _APART_GAP) needs _APART_BAR of that gain.
         """
         # The noise of the best fit, but not below order_noise_floor pixels: splitting a body
         # lowers the affine model's own error too, which dominates with sub-pixel tracks.
@@ -1314,6 +1345,8 @@ class OnlineSegmenter:
         for k in sorted(orders):
             if k + 1 not in orders:
                 continue
+            # (Model mismatch splits a body into neighbouring parts, not into two far apart.)
+            apart_k = (apart or {}).get(k, 0.0) >= _APART_GAP
             labels, rss, sil, groups = orders[k + 1][:4]
             sizes = np.bincount(labels[labels >= 0], minlength=k + 1)
             # (From the mended distance for k when there is one: _mended_residual.)
@@ -1331,14 +1364,15 @@ class OnlineSegmenter:
                 # The exact two-view geometry says one rigid body: no object, however early.
                 raw[k] = checked[k] = min(raw[k], 0.0)
                 valid = False
-            elif self._mismatch_split(orders[k], orders[k + 1], raw[k] * 4.0 * max(floor, 1e-12), floor):
+            elif not apart_k and self._mismatch_split(orders[k], orders[k + 1], raw[k] * 4.0 * max(floor, 1e-12),
+                                                      floor):
                 # Model mismatch rather than an object: it neither adds nor keeps one once the
                 # order has settled (during the first frames of a model the window decides).
                 checked[k] = min(raw[k], 0.0)
                 valid = valid and not settled
             gains[k] = raw[k] if valid else 0.0
         k, strong = min([o for o in orders if o >= 2] or [1]), False
-        while gains.get(k, 0.0) >= bar:
+        while gains.get(k, 0.0) >= bar * (_APART_BAR if (apart or {}).get(k, 0.0) >= _APART_GAP else 1.0):
             strong = gains[k] >= 4.0 * self.order_gain
             k += 1
         if allow_one and k == 2 and 1 in raw and raw[1] < bar:
@@ -1460,7 +1494,7 @@ class OnlineSegmenter:
             self._fit_frame <= self._order_since + self.order_persistence
             or self._fits_since_order < _GRACE_FITS)
 
-    def _consistent_order(self, labels, orders, feature_ids, T, rigid=None):
+    def _consistent_order(self, labels, orders, feature_ids, T, rigid=None, apart=None):
         """Labels of the object count kept over time (hysteresis on the per-window model order).
 
         A change of the number of objects is adopted when successive fits keep asking for it
@@ -1474,7 +1508,7 @@ class OnlineSegmenter:
         in_view = self._objects_in_view(feature_ids) if self._order is not None else 0
         allow_one = self._order is not None and (self._order == 1 or in_view < self._order)
         k_w, strong, gains, raw, checked = ((n_fit, False, {}, {}, {}) if n_fit <= 1
-                                            else self._window_order(orders, N, T, allow_one, rigid))
+                                            else self._window_order(orders, N, T, allow_one, rigid, apart))
         if self._order is not None and n_fit > k_w and self._fit_count_counts(n_fit, k_w, raw, allow_one):
             k_w = n_fit
         if self._order is not None and k_w < self._order:
