@@ -301,7 +301,13 @@ def test_a_leaving_box_does_not_take_the_jumps_of_fits_weaker_than_its_kept_shap
     # stood and turned it by 9-11 deg in a frame (_asks_jump). With the pose filter of hiding
     # objects off, which smooths such jumps over (the image case this test had, seed 26, no
     # longer takes any). Measured: median 11.6 deg (its shape, from 14 frames, turns it too
-    # fast: it still fails); 21.7 with short fits alone checked.
+    # fast: it still fails); 21.7 with short fits alone checked. That shape took in tracks of
+    # another box, which the segmentation gave back later: it is now dropped (_foreign_share;
+    # median 3.3 deg with the filter, 23 without it, the jump check alike); held here, so that
+    # the jump check still meets the weaker fits it is for.
+    from ms_ros.core import online
+    monkeypatch.setattr(online, '_FOREIGN_SHARE', np.inf)
+
     def leaving_median():
         scores, _ = replay('enter-leave', 27, frames=90, size=(640, 480), poses=True, hiding_accel_std=0.0)
         return {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}[2]
@@ -369,6 +375,25 @@ def test_an_entering_and_a_leaving_box_that_drift_alike_are_two_objects(monkeypa
     assert scores['misclassification'] <= 0.02, scores['misclassification']
     monkeypatch.setattr(online, '_APART_GAP', np.inf)
     assert run()['misclassification'] >= 0.05
+
+
+def test_a_cached_shape_whose_tracks_went_to_another_object_is_dropped(monkeypatch):
+    # Transparent feature tracks seed 123, fits 3 frames late: the first fit gave the plane 10
+    # tracks of the clouds (43 for its 33). Its shape came out general, its depth information
+    # inflated by their lever arm, and when the next fits gave those tracks back the plane
+    # seemed to be hiding (a fifth of its tracks gone): that shape posed it for 75 frames,
+    # 6-10 deg off (median 14.5 deg, measured). A shape a tenth of whose tracks in view another
+    # object holds is dropped.
+    from ms_ros.core import online
+    scene = build_scene('transparent', seed=123)
+
+    def plane_median():
+        scores, _ = _segment_frames(scene, feature_frames(scene, 90), True, lambda k: (k + 1) * 33_333_333,
+                                    segmenter=lambda **p: _LateFits(3, **p))
+        return {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}[0]
+    assert plane_median() <= 3.0
+    monkeypatch.setattr(online, '_FOREIGN_SHARE', np.inf)
+    assert plane_median() >= 8.0
 
 
 def test_the_first_labels_wait_for_agreeing_fits_counted_in_fits_not_frames():

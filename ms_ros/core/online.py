@@ -516,6 +516,20 @@ def _split_gains(W, labels, k, d=3, n_iter=3, groups=None):
     return out
 
 
+# Share of a cached shape's tracks in view that another object now holds beyond which the shape
+# is dropped (_foreign_share), and the fewest such tracks that count.
+_FOREIGN_SHARE = 0.1
+_FOREIGN_MIN = 3
+
+
+def _foreign_share(model, ids, labels, obj):
+    """Share of the cached shape's tracks in view (ids, labels: the newest frame's) that another
+    object holds; 0 with fewer than _FOREIGN_MIN of them."""
+    in_view = np.isin(ids, model.ids)
+    foreign = int(np.count_nonzero(in_view & (labels >= 0) & (labels != obj)))
+    return foreign / max(int(in_view.sum()), 1) if foreign >= _FOREIGN_MIN else 0.0
+
+
 def _fit_by_name(method, params, Xs, sigma, warm=None, tracks=None):
     return _fit(lambda **p: make_segmenter(method, **p), params, Xs, sigma, warm, tracks)
 
@@ -2082,6 +2096,12 @@ class OnlineSegmenter:
                 rotations[k], translations[k] = self._light_pose(int(obj), check, in_obj, translations[k])
                 continue
             model = self._pose_models.get(int(obj))
+            if model is not None and _foreign_share(model, check.ids, labels, int(obj)) > _FOREIGN_SHARE:
+                # Its fit took in tracks the segmentation has since given to another object:
+                # their lever arm bent its shape (a general fit of a plane with another
+                # body's tracks, kept as the plane "lost" them: transparent 123, 14.5 deg).
+                model = None
+                self._pose_models.pop(int(obj), None)
             if model is not None and int(obj) != due_obj:
                 inc = self._pose_from_model(model, check, in_obj, int(obj))
                 if inc is not None:
