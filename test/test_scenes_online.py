@@ -303,10 +303,12 @@ def test_a_leaving_box_does_not_take_the_jumps_of_fits_weaker_than_its_kept_shap
     # longer takes any). Measured: median 11.6 deg (its shape, from 14 frames, turns it too
     # fast: it still fails); 21.7 with short fits alone checked. That shape took in tracks of
     # another box, which the segmentation gave back later: it is now dropped (_foreign_share;
-    # median 3.3 deg with the filter, 23 without it, the jump check alike); held here, so that
+    # median 3.3 deg with the filter, 23 without it, the jump check alike), and later fits of
+    # fewer tracks that show more depth replace it (_STRONGER_DEPTH); both held here, so that
     # the jump check still meets the weaker fits it is for.
     from ms_ros.core import online
     monkeypatch.setattr(online, '_FOREIGN_SHARE', np.inf)
+    monkeypatch.setattr(online, '_STRONGER_DEPTH', np.inf)
 
     def leaving_median():
         scores, _ = replay('enter-leave', 27, frames=90, size=(640, 480), poses=True, hiding_accel_std=0.0)
@@ -394,6 +396,24 @@ def test_a_cached_shape_whose_tracks_went_to_another_object_is_dropped(monkeypat
     assert plane_median() <= 3.0
     monkeypatch.setattr(online, '_FOREIGN_SHARE', np.inf)
     assert plane_median() >= 8.0
+
+
+def test_a_leaving_box_takes_a_fit_of_fewer_tracks_that_show_more_depth(monkeypatch):
+    # Enter-leave feature tracks seed 121, fits 3 frames late: the leaving box was kept with the
+    # shape of a 42-frame fit of 43 tracks (depth information 12.9e3, its true depth ratio 0.5),
+    # and fits of its 33 and 31 tracks over 45 and 48 frames (18.3e3 and 24.1e3, ratios 0.8
+    # and 0.9) were refused for their fewer tracks: the box turned on with that shape's error,
+    # median 9.0 deg (measured). A fit that shows 1.25 times the depth is taken: 1.6 deg.
+    from ms_ros.core import online
+    scene = build_scene('enter-leave', seed=121)
+
+    def leaving_median():
+        scores, _ = _segment_frames(scene, feature_frames(scene, 90), True, lambda k: (k + 1) * 33_333_333,
+                                    segmenter=lambda **p: _LateFits(3, **p))
+        return {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}[2]
+    assert leaving_median() <= 3.0
+    monkeypatch.setattr(online, '_STRONGER_DEPTH', np.inf)
+    assert leaving_median() >= 6.0
 
 
 def test_the_first_labels_wait_for_agreeing_fits_counted_in_fits_not_frames():

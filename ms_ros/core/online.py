@@ -569,6 +569,9 @@ _HIDING = 0.2
 # did (depth_information) does not replace the shape while it poses the object. Offline check
 # (occlusion, enter-leave): 1.0 passes 9 of 20, 0.8 11, 0.6 10 (chosen on those seeds).
 _WEAKER_DEPTH = 0.8
+# A general fit whose tracks show this many times the depth information of the cached shape's is
+# not weaker for having fewer tracks (_weaker_than).
+_STRONGER_DEPTH = 1.25
 # Frames of known pose a new track needs before a kept shape takes its 3-D point.
 _EXTEND_FRAMES = 8
 # Std of a hiding object's angular acceleration, rad/frame^2, in the adjustment of its frames
@@ -1883,9 +1886,12 @@ class OnlineSegmenter:
         if not self._hiding(obj):
             # Back in view, a kept shape yields to a general fit that fixes depth as well.
             return model.kept and (R_w is None or motion is None or motion.degenerate != 'general')
+        # (Fewer tracks that show more depth than the shape's fit did are not weaker: a leaving
+        # box's tracks over a span that sees it turn further, enter-leave 121.)
         return (R_w is None or motion is None or motion.degenerate != 'general'
                 or win_stamps.size < _WEAKER_SPAN * model.span
-                or member_ids.size < _WEAKER_TRACKS * model.ids.size)
+                or (member_ids.size < _WEAKER_TRACKS * model.ids.size
+                    and not (depth is not None and depth >= _STRONGER_DEPTH * model.depth_info)))
 
     def _depth_info(self, member_ids, stamps, sigma):
         """depth_information of the complete tracks member_ids over those of `stamps` where all are seen."""
