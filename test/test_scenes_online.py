@@ -154,6 +154,23 @@ def test_a_short_window_adds_no_object_on_its_own_in_the_first_models_grace():
     assert scores['misclassification'] <= 0.02, scores['misclassification']
 
 
+def test_under_perspective_a_short_window_adds_no_object_in_the_grace(monkeypatch):
+    # Close-up features seed 117, fits 2 frames late: the first fits saw 8-frame windows, and
+    # from frame 13 they split a box (gain 3.6 against the bar of 3; no epipolar power over 8
+    # frames) while the first model's count still followed each window: 7.4 % wrong and 6.7
+    # switches per 100 frames (measured). Under perspective a window under 12 frames is voted on.
+    from ms_ros.core import online
+    scene = build_scene('perspective-closeup', seed=117)
+
+    def run():
+        return _segment_frames(scene, feature_frames(scene, 90), False, lambda k: (k + 1) * 33_333_333,
+                               segmenter=lambda **p: _LateFits(2, **p), camera_model='perspective')[0]
+    scores = run()
+    assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.02, scores['misclassification']
+    monkeypatch.setattr(online, '_GRACE_PERSPECTIVE_SPAN', 0)
+    assert run()['id_switches'] >= 1
+
+
 def test_a_near_box_the_two_object_cut_splits_is_made_whole_from_the_three_object_cut():
     # Close-up seed 86: the boxes move so alike that the affine fit's two-object cut gave a
     # fifth of box A to box B, and its three-object cut (B whole, A in two) won the model

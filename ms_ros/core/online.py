@@ -588,6 +588,10 @@ _KEPT_ACCEL_MAX = 0.01
 # During the first model's grace, a window shorter than this share of the longest span fitted
 # since the first model adds no object without the votes of later fits.
 _GRACE_SPAN = 0.75
+# Under perspective, nor does a window of fewer frames than this: over 8 frames the epipolar
+# check has no power, and the affine misfit of near boxes splits them (close-up features 117 at
+# --fit-lag 2: a box split by 8-frame windows from frame 13, 7.4 % and 6.7 switches per 100).
+_GRACE_PERSPECTIVE_SPAN = 12
 # A fit over the pose history (_over_history) replaces the window's unless it reprojects worse
 # than this many times the window fit's rms error (plus SIGMA_FLOOR).
 _HISTORY_RESIDUAL = 1.5
@@ -1547,10 +1551,12 @@ class OnlineSegmenter:
         grace = self._first_model_grace()
         if grace:
             self._grace_span = max(self._grace_span, int(T))
-        if grace and self._order is not None and k_w > self._order and T < _GRACE_SPAN * self._grace_span:
+        if grace and self._order is not None and k_w > self._order and (
+                T < _GRACE_SPAN * self._grace_span
+                or (self.camera_model == 'perspective' and T < _GRACE_PERSPECTIVE_SPAN)):
             # A window much shorter than the longest of the first model's grace (many tracks
-            # born at once) does not add an object on its own: it is voted on as later ones
-            # are (close-up 91).
+            # born at once), or under perspective a short one, does not add an object on its
+            # own: it is voted on as later ones are (close-ups 91 and 117).
             grace = False
         if self._order is not None:
             self._fits_since_order += 1
