@@ -130,7 +130,7 @@ def test_a_hiding_box_keeps_the_metric_its_window_fits_showed_before(monkeypatch
     from ms_ros.core import metric_fusion
     def far_box_median():
         scores, _ = replay('occlusion', 85, frames=90, size=(640, 480), poses=True)
-        return {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}[0]
+        return pose_medians(scores)[0]
     assert far_box_median() <= 2.0
     monkeypatch.setattr(metric_fusion, 'old_metric', lambda *args: None)
     assert far_box_median() >= 5.0
@@ -147,9 +147,7 @@ def test_a_short_window_adds_no_object_on_its_own_in_the_first_models_grace():
     scores, seg = replay('perspective-closeup', 91, frames=90, size=(640, 480), camera_model='perspective')
     assert scores['id_switches'] == 0 and seg.model_order == 2
     assert scores['misclassification'] <= 0.02, scores['misclassification']
-    scene = build_scene('perspective-closeup', seed=91)
-    scores, _ = _segment_frames(scene, feature_frames(scene, 90), False, lambda k: (k + 1) * 33_333_333,
-                                segmenter=lambda **p: _LateFits(2, **p), camera_model='perspective')
+    scores = replay_late('perspective-closeup', 91, 2, camera_model='perspective')
     assert scores['id_switches'] == 0, scores['id_switches']
     assert scores['misclassification'] <= 0.02, scores['misclassification']
 
@@ -160,15 +158,10 @@ def test_under_perspective_a_short_window_adds_no_object_in_the_grace(monkeypatc
     # frames) while the first model's count still followed each window: 7.4 % wrong and 6.7
     # switches per 100 frames (measured). Under perspective a window under 12 frames is voted on.
     from ms_ros.core import online
-    scene = build_scene('perspective-closeup', seed=117)
-
-    def run():
-        return _segment_frames(scene, feature_frames(scene, 90), False, lambda k: (k + 1) * 33_333_333,
-                               segmenter=lambda **p: _LateFits(2, **p), camera_model='perspective')[0]
-    scores = run()
+    scores = replay_late('perspective-closeup', 117, 2, camera_model='perspective')
     assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.02, scores['misclassification']
     monkeypatch.setattr(online, '_GRACE_PERSPECTIVE_SPAN', 0)
-    assert run()['id_switches'] >= 1
+    assert replay_late('perspective-closeup', 117, 2, camera_model='perspective')['id_switches'] >= 1
 
 
 def test_a_near_box_the_two_object_cut_splits_is_made_whole_from_the_three_object_cut():
@@ -235,7 +228,7 @@ def test_a_leaving_box_posed_from_its_shape_turns_as_smoothly_as_it_did_in_view(
     from ms_ros.core import online
     def leaving_median():
         scores, _ = replay('enter-leave', 17, frames=90, size=(640, 480), poses=True)
-        per_object = {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}
+        per_object = pose_medians(scores)
         return per_object[2]
     assert leaving_median() <= 2.0
     monkeypatch.setattr(online, '_KEPT_ACCEL_MIN', online._KEPT_ACCEL_MAX)
@@ -329,7 +322,7 @@ def test_a_leaving_box_does_not_take_the_jumps_of_fits_weaker_than_its_kept_shap
 
     def leaving_median():
         scores, _ = replay('enter-leave', 27, frames=90, size=(640, 480), poses=True, hiding_accel_std=0.0)
-        return {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}[2]
+        return pose_medians(scores)[2]
     assert leaving_median() <= 14.0
     monkeypatch.setattr(OnlineSegmenter, '_asks_jump',
                         lambda self, obj, span, weaker, model=None: self._hiding(obj) and span <= 10)
@@ -344,7 +337,7 @@ def test_a_hiding_box_does_not_take_the_jump_of_a_fit_shorter_than_its_shapes(mo
     # 2.5 deg; 5.2 when only short and weaker fits were checked.
     def far_median():
         scores, _ = replay('occlusion', 3, frames=90, size=(640, 480), poses=True, hiding_accel_std=0.0)
-        return {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}[0]
+        return pose_medians(scores)[0]
     assert far_median() <= 3.0
     monkeypatch.setattr(OnlineSegmenter, '_asks_jump',
                         lambda self, obj, span, weaker, model=None: self._hiding(obj) and (span <= 10 or weaker))
@@ -358,9 +351,21 @@ def test_a_hiding_box_is_posed_through_the_pose_filter():
     # hiding box's fits carried the metric of those before them, metric_fusion); 5.3 without.
     def far_median(**params):
         scores, _ = replay('occlusion', 18, frames=90, size=(640, 480), poses=True, **params)
-        return {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}[0]
+        return pose_medians(scores)[0]
     assert far_median() <= 3.5
     assert far_median(hiding_accel_std=0.0) > 4.5
+
+
+def replay_late(name, seed, lag, poses=False, frames=90, **params):
+    """Scores (score_replay) of a scene's feature tracks (full size) through _LateFits(lag)."""
+    scene = build_scene(name, seed=seed)
+    return _segment_frames(scene, feature_frames(scene, frames), poses, lambda k: (k + 1) * 33_333_333,
+                           segmenter=lambda **p: _LateFits(lag, **p), **params)[0]
+
+
+def pose_medians(scores):
+    """{true object: median pose error, deg} of score_replay's scores."""
+    return {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}
 
 
 class _LateFits(OnlineSegmenter):
@@ -384,16 +389,11 @@ def test_an_entering_and_a_leaving_box_that_drift_alike_are_two_objects(monkeypa
     # for 30 frames, 9.4 % wrong and a switch (measured). Their halves lie 50-70 neighbour
     # spacings apart in the image, which no split of one body does: 0.9 %, no switch.
     from ms_ros.core import online
-    scene = build_scene('enter-leave', seed=104)
-
-    def run():
-        return _segment_frames(scene, feature_frames(scene, 90), False, lambda k: (k + 1) * 33_333_333,
-                               segmenter=lambda **p: _LateFits(3, **p))[0]
-    scores = run()
+    scores = replay_late('enter-leave', 104, 3)
     assert scores['id_switches'] == 0, scores['id_switches']
     assert scores['misclassification'] <= 0.02, scores['misclassification']
     monkeypatch.setattr(online, '_APART_GAP', np.inf)
-    assert run()['misclassification'] >= 0.05
+    assert replay_late('enter-leave', 104, 3)['misclassification'] >= 0.05
 
 
 def test_a_cached_shape_whose_tracks_went_to_another_object_is_dropped(monkeypatch):
@@ -404,15 +404,9 @@ def test_a_cached_shape_whose_tracks_went_to_another_object_is_dropped(monkeypat
     # 6-10 deg off (median 14.5 deg, measured). A shape a tenth of whose tracks in view another
     # object holds is dropped.
     from ms_ros.core import online
-    scene = build_scene('transparent', seed=123)
-
-    def plane_median():
-        scores, _ = _segment_frames(scene, feature_frames(scene, 90), True, lambda k: (k + 1) * 33_333_333,
-                                    segmenter=lambda **p: _LateFits(3, **p))
-        return {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}[0]
-    assert plane_median() <= 3.0
+    assert pose_medians(replay_late('transparent', 123, 3, poses=True))[0] <= 3.0
     monkeypatch.setattr(online, '_FOREIGN_SHARE', np.inf)
-    assert plane_median() >= 8.0
+    assert pose_medians(replay_late('transparent', 123, 3, poses=True))[0] >= 8.0
 
 
 def test_a_leaving_box_takes_a_fit_of_fewer_tracks_that_show_more_depth(monkeypatch):
@@ -422,15 +416,9 @@ def test_a_leaving_box_takes_a_fit_of_fewer_tracks_that_show_more_depth(monkeypa
     # and 0.9) were refused for their fewer tracks: the box turned on with that shape's error,
     # median 9.0 deg (measured). A fit that shows 1.25 times the depth is taken: 1.6 deg.
     from ms_ros.core import online
-    scene = build_scene('enter-leave', seed=121)
-
-    def leaving_median():
-        scores, _ = _segment_frames(scene, feature_frames(scene, 90), True, lambda k: (k + 1) * 33_333_333,
-                                    segmenter=lambda **p: _LateFits(3, **p))
-        return {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}[2]
-    assert leaving_median() <= 3.0
+    assert pose_medians(replay_late('enter-leave', 121, 3, poses=True))[2] <= 3.0
     monkeypatch.setattr(online, '_STRONGER_DEPTH', np.inf)
-    assert leaving_median() >= 6.0
+    assert pose_medians(replay_late('enter-leave', 121, 3, poses=True))[2] >= 6.0
 
 
 def test_the_first_labels_wait_for_agreeing_fits_counted_in_fits_not_frames():
@@ -489,5 +477,5 @@ def test_a_hiding_box_keeps_its_shape_when_tracks_born_on_the_occluding_edge_mis
     scene = build_scene('occlusion', seed=101)
     scores, _ = _segment_frames(scene, klt_frames(scene, 90), True, lambda k: (k + 1) * 33_333_333,
                                 segmenter=lambda **p: _LateFits(3, **p))
-    per_object = {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}
+    per_object = pose_medians(scores)
     assert per_object[0] <= 1.5, per_object

@@ -1363,11 +1363,10 @@ class OnlineSegmenter:
         settled = self._order is not None and not self._first_model_grace()
         # The first model has no history to confirm it: it asks for more evidence.
         bar = self.order_gain * (1.5 if self._order is None else 1.0)
+        far_apart = {k for k, gap in (apart or {}).items() if gap >= _APART_GAP}
         for k in sorted(orders):
             if k + 1 not in orders:
                 continue
-            # (Model mismatch splits a body into neighbouring parts, not into two far apart.)
-            apart_k = (apart or {}).get(k, 0.0) >= _APART_GAP
             labels, rss, sil, groups = orders[k + 1][:4]
             sizes = np.bincount(labels[labels >= 0], minlength=k + 1)
             # (From the mended distance for k when there is one: _mended_residual.)
@@ -1385,15 +1384,16 @@ class OnlineSegmenter:
                 # The exact two-view geometry says one rigid body: no object, however early.
                 raw[k] = checked[k] = min(raw[k], 0.0)
                 valid = False
-            elif not apart_k and self._mismatch_split(orders[k], orders[k + 1], raw[k] * 4.0 * max(floor, 1e-12),
-                                                      floor):
+            elif k not in far_apart and self._mismatch_split(orders[k], orders[k + 1],
+                                                             raw[k] * 4.0 * max(floor, 1e-12), floor):
                 # Model mismatch rather than an object: it neither adds nor keeps one once the
                 # order has settled (during the first frames of a model the window decides).
+                # (It splits a body into neighbouring parts, never into two far apart.)
                 checked[k] = min(raw[k], 0.0)
                 valid = valid and not settled
             gains[k] = raw[k] if valid else 0.0
         k, strong = min([o for o in orders if o >= 2] or [1]), False
-        while gains.get(k, 0.0) >= bar * (_APART_BAR if (apart or {}).get(k, 0.0) >= _APART_GAP else 1.0):
+        while gains.get(k, 0.0) >= bar * (_APART_BAR if k in far_apart else 1.0):
             strong = gains[k] >= 4.0 * self.order_gain
             k += 1
         if allow_one and k == 2 and 1 in raw and raw[1] < bar:
