@@ -472,6 +472,15 @@ def _group_residuals(W, labels, k, d=3):
     return out
 
 
+def _refined_distance(groups, sizes):
+    """Mean squared subspace distance of a labelling from its groups' (_group_residuals) and
+    sizes; inf when a group is too small to have one."""
+    n = int(np.sum(sizes))
+    if not n or not np.all(np.isfinite(groups)):
+        return np.inf
+    return float(np.sum(groups * sizes) / n)
+
+
 def _split_parent(coarse, fine, k):
     """(parent, parent_of): the coarse group that the k-group fine labelling splits in two (None if
     none does) and the coarse group holding most of each fine group's members."""
@@ -1370,7 +1379,17 @@ class OnlineSegmenter:
             labels, rss, sil, groups = orders[k + 1][:4]
             sizes = np.bincount(labels[labels >= 0], minlength=k + 1)
             # (From the mended distance for k when there is one: _mended_residual.)
-            raw[k] = N * (orders[k][5 if len(orders[k]) > 5 else 1] - rss) / (4.0 * max(floor, 1e-12))
+            base = orders[k][5 if len(orders[k]) > 5 else 1]
+            if (rss > base and self._order is not None and k >= self._order
+                    and groups is not None and orders[k][3] is not None):
+                # An object more fitting worse than the model's count is a poor cut, not
+                # evidence against a new object: both sides judged on the refined labels they
+                # carry (_refined_distance). Not for objects the model has: a refined split of
+                # one body fits its noise, and the poor cut is what lets an over-split go.
+                rss = min(rss, _refined_distance(groups, sizes))
+                coarse = orders[k][0]
+                base = min(base, _refined_distance(orders[k][3], np.bincount(coarse[coarse >= 0], minlength=k)))
+            raw[k] = N * (base - rss) / (4.0 * max(floor, 1e-12))
             # Three groups have a lower silhouette than two as a rule: the silhouette guards
             # moderate gains only, not a strong one (four times the bar).
             sil_ok = sil >= orders[k][2] - self.order_silhouette_drop or raw[k] >= 4.0 * bar
