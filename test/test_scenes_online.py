@@ -161,7 +161,10 @@ def test_under_perspective_a_short_window_adds_no_object_in_the_grace(monkeypatc
     scores = replay_late('perspective-closeup', 117, 2, camera_model='perspective')
     assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.02, scores['misclassification']
     monkeypatch.setattr(online, '_GRACE_PERSPECTIVE_SPAN', 0)
-    assert replay_late('perspective-closeup', 117, 2, camera_model='perspective')['id_switches'] >= 1
+    # (Without it the split box now stays split, 18 % wrong without a switch, as a third
+    # object whose cut fitted worse is judged on its refined labels: _refined_distance.)
+    off = replay_late('perspective-closeup', 117, 2, camera_model='perspective')
+    assert off['id_switches'] >= 1 or off['misclassification'] >= 0.05, off['misclassification']
 
 
 def test_a_near_box_the_two_object_cut_splits_is_made_whole_from_the_three_object_cut():

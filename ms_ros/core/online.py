@@ -1380,19 +1380,20 @@ class OnlineSegmenter:
             sizes = np.bincount(labels[labels >= 0], minlength=k + 1)
             # (From the mended distance for k when there is one: _mended_residual.)
             base = orders[k][5 if len(orders[k]) > 5 else 1]
+            raw[k] = gain = N * (base - rss) / (4.0 * max(floor, 1e-12))
             if (rss > base and self._order is not None and k >= self._order
                     and groups is not None and orders[k][3] is not None):
                 # An object more fitting worse than the model's count is a poor cut, not
                 # evidence against a new object: both sides judged on the refined labels they
-                # carry (_refined_distance). Not for objects the model has: a refined split of
-                # one body fits its noise, and the poor cut is what lets an over-split go.
-                rss = min(rss, _refined_distance(groups, sizes))
+                # carry (_refined_distance), for adding it only. Not for objects the model has
+                # (a refined split of one body fits its noise, and the poor cut is what lets an
+                # over-split go), nor as the batch fit's own count (raw: _fit_count_counts).
                 coarse = orders[k][0]
-                base = min(base, _refined_distance(orders[k][3], np.bincount(coarse[coarse >= 0], minlength=k)))
-            raw[k] = N * (base - rss) / (4.0 * max(floor, 1e-12))
+                gain = N * (min(base, _refined_distance(orders[k][3], np.bincount(coarse[coarse >= 0], minlength=k)))
+                            - min(rss, _refined_distance(groups, sizes))) / (4.0 * max(floor, 1e-12))
             # Three groups have a lower silhouette than two as a rule: the silhouette guards
             # moderate gains only, not a strong one (four times the bar).
-            sil_ok = sil >= orders[k][2] - self.order_silhouette_drop or raw[k] >= 4.0 * bar
+            sil_ok = sil >= orders[k][2] - self.order_silhouette_drop or gain >= 4.0 * bar
             valid = sizes.min() >= min_group and sil_ok
             if groups is not None:
                 # A rigid object fits its own subspace at the noise level; a group of broken
@@ -1404,13 +1405,13 @@ class OnlineSegmenter:
                 raw[k] = checked[k] = min(raw[k], 0.0)
                 valid = False
             elif k not in far_apart and self._mismatch_split(orders[k], orders[k + 1],
-                                                             raw[k] * 4.0 * max(floor, 1e-12), floor):
+                                                             gain * 4.0 * max(floor, 1e-12), floor):
                 # Model mismatch rather than an object: it neither adds nor keeps one once the
                 # order has settled (during the first frames of a model the window decides).
                 # (It splits a body into neighbouring parts, never into two far apart.)
                 checked[k] = min(raw[k], 0.0)
                 valid = valid and not settled
-            gains[k] = raw[k] if valid else 0.0
+            gains[k] = gain if valid else 0.0
         k, strong = min([o for o in orders if o >= 2] or [1]), False
         while gains.get(k, 0.0) >= bar * (_APART_BAR if k in far_apart else 1.0):
             strong = gains[k] >= 4.0 * self.order_gain
