@@ -435,23 +435,6 @@ def test_a_third_object_is_judged_on_refined_labels_when_its_cut_fits_worse(monk
     assert replay_late('moving-camera', 132, 3)['misclassification'] >= 0.055
 
 
-def test_a_window_whose_metric_upgrade_went_flat_does_not_pose_an_object_in_view(monkeypatch):
-    # Enter-leave feature tracks seed 134, fits 3 frames late: as the entering box came into
-    # view its cached shape held fewer than half its tracks, and the fresh fits over the span
-    # half of them cover (31-37 frames) had L indefinite (eqs. 9-11): rotations about the
-    # optical axis only, 7 deg off where the box turns 12, published as 4-9 deg steps
-    # (measured). Its cached shape poses those frames: 4.9 -> 3.5 deg.
-    from ms_ros.core import shape_motion
-    assert pose_medians(replay_late('enter-leave', 134, 3, poses=True))[0] <= 4.0
-    upgrade = shape_motion.metric_upgrade
-
-    def never_collapsed(M_hat, camera='orthographic', weights=None, return_collapsed=False):
-        A = upgrade(M_hat, camera, weights)
-        return (A, False) if return_collapsed else A
-    monkeypatch.setattr(shape_motion, 'metric_upgrade', never_collapsed)
-    assert pose_medians(replay_late('enter-leave', 134, 3, poses=True))[0] >= 4.5
-
-
 def test_the_first_labels_wait_for_agreeing_fits_counted_in_fits_not_frames():
     # With fits 3 frames late (real time's cadence), two agreeing fits take 6 frames, and a
     # wait of 4 frames published whatever the first fits said; and the early first fit (a

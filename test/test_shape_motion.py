@@ -84,25 +84,6 @@ def test_metric_upgrade_undoes_an_affine_ambiguity():
         metric_upgrade(M, camera='perspective')
 
 
-def test_metric_upgrade_reports_a_flat_solution():
-    # Turning about the optical axis only, the rows say nothing of the third direction: L's
-    # third eigenvalue is not positive, the upgrade is flat and says so.
-    F = 20
-    a = np.linspace(0.0, 0.5, F)
-    i = np.column_stack([np.cos(a), np.sin(a), np.zeros(F)])
-    j = np.column_stack([-np.sin(a), np.cos(a), np.zeros(F)])
-    B = np.array([[2.0, 0.3, -1.0], [0.1, 0.5, 0.2], [0.7, -0.4, 1.5]])
-    for camera in ('orthographic', 'weak-perspective'):
-        A, collapsed = metric_upgrade(np.concatenate([i, j]) @ B, camera, return_collapsed=True)
-        assert collapsed and np.linalg.matrix_rank(A) == 2
-    # A turn in depth fixes it, and a fit from it carries the flag down.
-    _, R, S, _ = rigid_body(3, noise=0.0)
-    A, collapsed = metric_upgrade(np.concatenate([R[:, 0], R[:, 1]]) @ B, return_collapsed=True)
-    assert not collapsed and np.linalg.matrix_rank(A) == 3
-    X, _, _, _ = rigid_body(0)
-    assert recover_shape_and_motion(X, sigma=0.1).depth_collapsed is False
-
-
 def test_degenerate_groups_give_no_nan():
     planar, *_ = rigid_body(1, planar=True)
     translating = np.repeat(planar[:1], 30, axis=0) + np.arange(30.0)[:, None, None]

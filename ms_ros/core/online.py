@@ -1813,10 +1813,8 @@ class OnlineSegmenter:
         labels[young[accept]] = objs[best[accept]]
         return labels
 
-    def _pose_from_model(self, model, check, in_obj, obj, kept=False, partial=False):
+    def _pose_from_model(self, model, check, in_obj, obj, kept=False):
         """newest_pose of the object's features in this frame from its cached shape, None if it no longer fits.
-
-        partial: posed however few of the object's tracks the shape holds (else half of them).
 
         A model kept while its object hides (kept; see _weaker_than) poses from as few as
         _POSE_MEMBERS of its points, a flat set of them too, from the last published rotation,
@@ -1835,7 +1833,7 @@ class OnlineSegmenter:
                               prior=prior)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
             return None
-        if inc is None or inc[3] < (_POSE_MEMBERS if kept or partial else 0.5 * n_obj) or not np.all(np.isfinite(inc[0])):
+        if inc is None or inc[3] < (_POSE_MEMBERS if kept else 0.5 * n_obj) or not np.all(np.isfinite(inc[0])):
             return None
         bound = self.pose_residual_factor * model.residual + model.sigma
         if kept:
@@ -2183,22 +2181,6 @@ class OnlineSegmenter:
                         translations[k] = win_t[-1]
                 if R_w is not None and not np.all(np.isfinite(R_w)):
                     R_w = None
-                if (R_w is not None and motion is not None and motion.degenerate == 'general'
-                        and motion.depth_collapsed and not self._hiding(int(obj))):
-                    # The window's metric constraints (eqs. 9-11) preferred a flat shape: its
-                    # rotations kept only the turn about the optical axis (enter-leave 134's
-                    # entering box: 7 deg off over 34 frames where it turns 12). Its cached
-                    # shape poses the frame from the points of it in view, however many newer
-                    # tracks the object has; else the object turns on at its recent rate.
-                    inc = (self._pose_from_model(model, check, in_obj, int(obj), partial=True)
-                           if model is not None else None)
-                    if inc is not None:
-                        model.age = 0
-                        self._pose_models[int(obj)] = model
-                        translations[k] = inc[1]
-                        rotations[k] = self._record_pose(int(obj), int(stamps[-1]), inc, model, check, in_obj)
-                        continue
-                    R_w = motion = None
                 if not np.all(np.isfinite(translations[k])):
                     translations[k] = [check.u[in_obj].mean(), check.v[in_obj].mean(), 1.0]
             else:

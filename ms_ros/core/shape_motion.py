@@ -59,7 +59,6 @@ class ObjectMotion:
     degenerate: str            # 'general' | 'planar' | 'linear' | 'translational'
     scales: np.ndarray = field(default=None)  # (F,) weak-perspective scale s_f (1 = orthographic)
     residual: float = 0.0      # rms image reprojection error, pixels
-    depth_collapsed: bool = False  # general: the metric upgrade lost the third direction
 
 
 def _constraint_rows(a, b):
@@ -69,16 +68,13 @@ def _constraint_rows(a, b):
                      a[:, 1] * b[:, 2] + a[:, 2] * b[:, 1], a[:, 2] * b[:, 2]], axis=1)
 
 
-def metric_upgrade(M_hat, camera='orthographic', weights=None, return_collapsed=False):
+def metric_upgrade(M_hat, camera='orthographic', weights=None):
     """A with M = M_hat A satisfying the rotation constraints in least squares (eqs. 10-11).
 
     L = A A^T is solved linearly; A follows from the eigen-decomposition of L with negative
     eigenvalues clipped to zero. Weak perspective (scaled orthography) replaces the unit
     norms by equal norms per frame and fixes the mean squared scale to 1. weights (F,): of
     each frame's constraints (how well its rows are known), None = all alike.
-    return_collapsed adds whether L had no positive third eigenvalue: the constraints then
-    prefer a flat shape, the rows' third direction is lost and the rotations keep only the
-    turn about the optical axis (a slow turn under noise: the bas-relief ambiguity).
     """
     F = M_hat.shape[0] // 2
     a, b = M_hat[:F], M_hat[F:]
@@ -101,8 +97,7 @@ def metric_upgrade(M_hat, camera='orthographic', weights=None, return_collapsed=
     l = np.linalg.lstsq(G, rhs, rcond=None)[0]
     L = np.array([[l[0], l[1], l[2]], [l[1], l[3], l[4]], [l[2], l[4], l[5]]])
     w, E = np.linalg.eigh(L)
-    A = E * np.sqrt(np.clip(w, 0.0, None))
-    return (A, bool(w[0] <= 0.0)) if return_collapsed else A
+    return E * np.sqrt(np.clip(w, 0.0, None))
 
 
 def planar_metric_upgrade(M_hat, scale_trend=False):
@@ -580,14 +575,12 @@ def _solve(reg, camera):
     degenerate = reg.degenerate
     ones = np.ones(F)
     scales = ones.copy()
-    collapsed = False
     # A plane's rotations follow from orthographic views, or weak-perspective ones whose scale
     # follows one linear trend (planar_metric_upgrade).
     plane_solvable = degenerate == 'planar' and F >= 3 and n >= 4
     if degenerate == 'general':
         M_hat = reg.U[:, :3] * np.sqrt(reg.s[:3])                    # eq. 6
-        A, collapsed = metric_upgrade(M_hat, camera, return_collapsed=True)   # eqs. 9-11
-        M = M_hat @ A
+        M = M_hat @ metric_upgrade(M_hat, camera)                    # eqs. 9-11
         R, scales = _rotations_from_rows(M)
         scales = ones.copy() if camera == 'orthographic' else scales / scales.mean()
     elif plane_solvable:
@@ -621,8 +614,7 @@ def _solve(reg, camera):
     proj = scales[:, None, None] * np.einsum('fij,jp->fpi', R[:, :2], shape)
     residual = float(np.sqrt(np.mean((proj - C) ** 2))) if C.size else 0.0
     return ObjectMotion(rotations=R, translations=translations, shape=full_shape, rank=reg.rank,
-                        degenerate=degenerate, scales=scales, residual=residual,
-                        depth_collapsed=collapsed)
+                        degenerate=degenerate, scales=scales, residual=residual)
 
 
 def _fill_partial_shape(X, observed, complete, centroid, R, scales, shape):
