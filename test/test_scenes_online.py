@@ -431,7 +431,7 @@ def test_a_third_object_is_judged_on_refined_labels_when_its_cut_fits_worse(monk
     # gain 4-6 against the bar of 3 (measured): 6.2 % wrong -> 4.4 %.
     from ms_ros.core import online
     assert replay_late('moving-camera', 132, 3)['misclassification'] <= 0.05
-    monkeypatch.setattr(online, '_refined_distance', lambda groups, sizes: np.inf)
+    monkeypatch.setattr(online, '_refined_distance', lambda candidate, k: np.inf)
     assert replay_late('moving-camera', 132, 3)['misclassification'] >= 0.055
 
 

@@ -472,13 +472,14 @@ def _group_residuals(W, labels, k, d=3):
     return out
 
 
-def _refined_distance(groups, sizes):
-    """Mean squared subspace distance of a labelling from its groups' (_group_residuals) and
-    sizes; inf when a group is too small to have one."""
-    n = int(np.sum(sizes))
-    if not n or not np.all(np.isfinite(groups)):
+def _refined_distance(candidate, k):
+    """Mean squared subspace distance of a k-object order candidate's (refined) labels, from its
+    group distances (_group_residuals); inf without them or when a group is too small to have one."""
+    labels, groups = candidate[0], candidate[3]
+    if groups is None or not np.all(np.isfinite(groups)):
         return np.inf
-    return float(np.sum(groups * sizes) / n)
+    sizes = np.bincount(labels[labels >= 0], minlength=k)
+    return float(np.sum(groups * sizes) / max(int(sizes.sum()), 1))
 
 
 def _split_parent(coarse, fine, k):
@@ -1373,6 +1374,7 @@ class OnlineSegmenter:
         # The first model has no history to confirm it: it asks for more evidence.
         bar = self.order_gain * (1.5 if self._order is None else 1.0)
         far_apart = {k for k, gap in (apart or {}).items() if gap >= _APART_GAP}
+        unit = 4.0 * max(floor, 1e-12)         # a gain's unit: one more subspace fitted to noise
         for k in sorted(orders):
             if k + 1 not in orders:
                 continue
@@ -1380,17 +1382,15 @@ class OnlineSegmenter:
             sizes = np.bincount(labels[labels >= 0], minlength=k + 1)
             # (From the mended distance for k when there is one: _mended_residual.)
             base = orders[k][5 if len(orders[k]) > 5 else 1]
-            raw[k] = gain = N * (base - rss) / (4.0 * max(floor, 1e-12))
-            if (rss > base and self._order is not None and k >= self._order
-                    and groups is not None and orders[k][3] is not None):
+            raw[k] = gain = N * (base - rss) / unit
+            if rss > base and self._order is not None and k >= self._order:
                 # An object more fitting worse than the model's count is a poor cut, not
                 # evidence against a new object: both sides judged on the refined labels they
                 # carry (_refined_distance), for adding it only. Not for objects the model has
                 # (a refined split of one body fits its noise, and the poor cut is what lets an
                 # over-split go), nor as the batch fit's own count (raw: _fit_count_counts).
-                coarse = orders[k][0]
-                gain = N * (min(base, _refined_distance(orders[k][3], np.bincount(coarse[coarse >= 0], minlength=k)))
-                            - min(rss, _refined_distance(groups, sizes))) / (4.0 * max(floor, 1e-12))
+                gain = N * (min(base, _refined_distance(orders[k], k))
+                            - min(rss, _refined_distance(orders[k + 1], k + 1))) / unit
             # Three groups have a lower silhouette than two as a rule: the silhouette guards
             # moderate gains only, not a strong one (four times the bar).
             sil_ok = sil >= orders[k][2] - self.order_silhouette_drop or gain >= 4.0 * bar
@@ -1404,8 +1404,7 @@ class OnlineSegmenter:
                 # The exact two-view geometry says one rigid body: no object, however early.
                 raw[k] = checked[k] = min(raw[k], 0.0)
                 valid = False
-            elif k not in far_apart and self._mismatch_split(orders[k], orders[k + 1],
-                                                             gain * 4.0 * max(floor, 1e-12), floor):
+            elif k not in far_apart and self._mismatch_split(orders[k], orders[k + 1], gain * unit, floor):
                 # Model mismatch rather than an object: it neither adds nor keeps one once the
                 # order has settled (during the first frames of a model the window decides).
                 # (It splits a body into neighbouring parts, never into two far apart.)
