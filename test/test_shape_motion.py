@@ -264,6 +264,28 @@ def test_near_fronto_parallel_plane_keeps_one_tilt_branch():
     assert max(errors) < 5.5 and np.median(errors) < 4.0, np.round(errors, 2)   # measured max 4.4
 
 
+def test_near_face_on_rotation_rows_are_completed_together():
+    # The rows i, j of a plane's rotation from their in-plane parts N_f. Completing each row
+    # on its own (i_z = sqrt(1 - |n_i|^2)) clipped one of them to 0 whenever noise lifted its
+    # norm past 1, which near face-on is every other frame: the normal's image direction then
+    # came out 9.1 deg off in median (p90 29) on these frames, against 4.9 (p90 19) now.
+    from ms_ros.core.shape_motion import _complete_planar_rows
+    rng = np.random.default_rng(3)
+    F = 200
+    tilt = np.radians(rng.uniform(2, 6, F))
+    azimuth, spin = rng.uniform(0, 2 * np.pi, (2, F))
+    R = (Rotation.from_rotvec(np.column_stack([tilt * np.cos(azimuth), tilt * np.sin(azimuth), np.zeros(F)]))
+         * Rotation.from_rotvec(np.column_stack([np.zeros((F, 2)), spin]))).as_matrix()
+    i, j = _complete_planar_rows(R[:, :2, :2] + rng.normal(scale=5e-4, size=(F, 2, 2)))
+    np.testing.assert_allclose(np.sum(i * j, axis=1), 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(i, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(j, axis=1), 1.0, atol=1e-12)
+    x, x_true = np.column_stack([i[:, 2], j[:, 2]]), R[:, :2, 2]
+    cos = np.abs(np.sum(x * x_true, axis=1)) / np.linalg.norm(x, axis=1) / np.linalg.norm(x_true, axis=1)
+    error = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    assert np.median(error) < 6.0 and np.percentile(error, 90) < 25.0, (np.median(error), np.percentile(error, 90))
+
+
 def test_tilt_branches_follow_a_crossing_of_the_fronto_parallel_pose():
     from ms_ros.core.shape_motion import _continuous_mirrors
     F = 40
@@ -355,30 +377,29 @@ def _turning_plane(seed, F=30, noise=0.3, growth=0.004):
     return X + rng.normal(scale=noise, size=X.shape), R, s
 
 
-def test_a_plane_under_weak_perspective_takes_a_linear_scale_trend():
-    # The orthographic constraints read a 0.4 % growth as a tilt of several degrees; a linear
-    # scale trend explains it (measured: max errors 16.5 deg summed over 8 seeds, against
-    # 25.1 orthographically; 3 seeds at 6.8 / 6.8 / 3.5 deg fall to 3.0 / 2.8 / 2.5).
-    wp_errors, ortho_errors = [], []
+def test_a_growing_plane_under_weak_perspective_is_posed_and_scaled_per_frame():
+    # A 0.4 % growth over the window: each frame's in-plane block is normalised by its largest
+    # singular value, so the growth is read as scale and not as tilt (with the rows completed one
+    # by one and no such normalisation 3 of these seeds were 3.5-6.8 deg off; a linear scale
+    # trend fitted into the constraints brought them to 2.5-3.0). Measured: max 2.31 deg, scales
+    # within 0.0008 of the truth.
     for seed in range(8):
         X, R, s = _turning_plane(seed)
         wp = recover_shape_and_motion(X, camera='weak-perspective', sigma=0.3)
         ortho = recover_shape_and_motion(X, camera='orthographic', sigma=0.3)
         assert wp.degenerate == 'planar'
         assert_proper_rotations(wp.rotations)
-        wp_errors.append(relative_rotation_error_deg(wp.rotations, R))
-        ortho_errors.append(relative_rotation_error_deg(ortho.rotations, R))
-        if not np.allclose(wp.scales, 1.0):
-            # When a trend is taken, it is the true one (growth 0.004 within 15 %).
-            assert abs((wp.scales[-1] - wp.scales[0]) - 0.004) < 0.0006, wp.scales[[0, -1]]
-    assert sum(wp_errors) < 0.75 * sum(ortho_errors), (np.round(wp_errors, 2), np.round(ortho_errors, 2))
+        # The same rotations (up to the depth mirror, which the scaled shape decides anew).
+        assert (np.allclose(wp.rotations, ortho.rotations, atol=1e-9)
+                or np.allclose(MIRROR @ wp.rotations @ MIRROR, ortho.rotations, atol=1e-9))
+        np.testing.assert_allclose(ortho.scales, 1.0)
+        assert relative_rotation_error_deg(wp.rotations, R) < 3.0
+        np.testing.assert_allclose(wp.scales, s / s.mean(), atol=0.0015)
+        np.testing.assert_allclose(wp.translations[:, 2], 1.0 / wp.scales)
 
 
-def test_a_plane_of_constant_scale_keeps_the_orthographic_solution():
-    # No trend to explain: the weak-perspective solution is the orthographic one.
+def test_a_plane_of_constant_scale_keeps_a_constant_scale():
     for seed in range(4):
         X, R, _ = _turning_plane(seed, growth=0.0)
         wp = recover_shape_and_motion(X, camera='weak-perspective', sigma=0.3)
-        ortho = recover_shape_and_motion(X, camera='orthographic', sigma=0.3)
-        np.testing.assert_allclose(wp.scales, 1.0)
-        np.testing.assert_allclose(wp.rotations, ortho.rotations, atol=1e-9)
+        np.testing.assert_allclose(wp.scales, 1.0, atol=0.001)

@@ -13,9 +13,10 @@ value below FLAT_RATIO of the second, or below DRIFT_FLAT_RATIO when that third 
 tracker drift: _flat) keeps a tilt-sign ambiguity in every frame under
 orthography; it is resolved by smooth motion over the whole window (_continuous_mirrors)
 and stays weak where the plane turns little out of its own plane (its tilt is then hardly
-constrained over a 30-frame window). Lines, translating objects, weak-perspective planes,
-fewer than 4 fully observed points or fewer than 3 frames leave the rotation undetermined:
-identity.
+constrained over a 30-frame window). A weak-perspective plane is solved as an orthographic
+one, its scale per frame read from the largest singular value of its in-plane block. Lines,
+translating objects, fewer than 4 fully observed points or fewer than 3 frames leave the
+rotation undetermined: identity.
 
 Translations: (u_bar_f, v_bar_f, 0) under orthography (eq. 14: the origin at the centroid
 makes the translation column of M the image centroid). Under weak perspective the
@@ -100,17 +101,16 @@ def metric_upgrade(M_hat, camera='orthographic', weights=None):
     return E * np.sqrt(np.clip(w, 0.0, None))
 
 
-def planar_metric_upgrade(M_hat, scale_trend=False):
+def planar_metric_upgrade(M_hat):
     """B with M_hat B = the in-plane columns of the rotation rows of a planar object (section 8).
 
     For a plane, W* = M_hat S_hat has rank 2 and M_hat B holds the first two columns of
     i_f, j_f: the leading 2 x 2 block N_f of a rotation (in the object's plane axes),
     whose largest singular value is exactly 1. L = B B^T solves
     lambda_max(A_f L A_f^T) = 1 for every frame (A_f = rows f, F+f of M_hat) in least
-    squares (the rank-2 counterpart of eqs. 10-11). Orthographic: with a free scale per
-    frame (weak perspective) these constraints vanish. scale_trend: returns (B, scales (F,)),
-    the scales of one linear trend in time when it explains the constraints' misfit
-    (_refine_planar_trend), else ones.
+    squares (the rank-2 counterpart of eqs. 10-11). With a free scale per frame (weak
+    perspective) these constraints vanish; a weak-perspective plane is solved as an
+    orthographic one, and its scale per frame read afterwards (_solve).
     """
     F = M_hat.shape[0] // 2
     A = np.stack([M_hat[:F], M_hat[F:]], axis=1)                     # (F, 2, 2)
@@ -123,45 +123,8 @@ def planar_metric_upgrade(M_hat, scale_trend=False):
     rows = np.concatenate([_sym2_rows(a, a), _sym2_rows(a, b), _sym2_rows(b, b)])
     l, cost = _refine_planar(rows, l0)
     l = _least_tilt(A, rows, l, cost)
-    scales = np.ones(F)
-    if scale_trend:
-        l, scales = _refine_planar_trend(rows, l, cost)
     w, E = np.linalg.eigh(np.array([[l[0], l[1]], [l[1], l[2]]]))
-    B = E * np.sqrt(np.clip(w, 0.0, None))
-    return (B, scales) if scale_trend else B
-
-
-# A scale trend is taken only where it leaves this share of the orthographic misfit or less:
-# moving-camera backgrounds measure 0.01-0.08, one face of a box at the edge of an occluder
-# 0.2-0.5 (there the fourth unknown only adds noise to the tilt).
-_TREND_EXPLAINS = 0.1
-
-
-def _refine_planar_trend(G, l, cost):
-    """(l, scales (F,)): lambda_max(A_f L A_f^T) = s_f^2 with s_f = 1 + alpha t_f, t in [-1, 1].
-
-    Weak perspective: a camera moving in depth scales a plane's image by a few tenths of a per
-    cent over a window, which the orthographic constraint (s_f = 1) reads as a tilt of several
-    degrees (cos 5 deg = 0.996). A scale moves both singular values of A_f alike and a tilt one,
-    so one linear trend is told apart from the plane's turn. Kept only when it explains most of
-    the misfit (_TREND_EXPLAINS; cost: the orthographic one at l), L stays definite and the scale
-    changes by under 20 %. G: the constraint rows of _planar_residual.
-    """
-    F = G.shape[0] // 3
-    if F < 5:
-        return l, np.ones(F)
-    t = np.linspace(-1.0, 1.0, F)
-
-    def misfit(x):
-        r, J = _planar_residual(G, x[:3])
-        s = 1.0 + x[3] * t
-        return r + 1.0 - s * s, np.column_stack([J, -2.0 * s * t])
-
-    x, trend_cost = _levenberg_marquardt(misfit, np.append(l, 0.0), _definite if _definite(l) else None,
-                                         iterations=20)
-    if not (trend_cost <= _TREND_EXPLAINS * cost and _definite(x[:3]) and abs(x[3]) < 0.2):
-        return l, np.ones(F)
-    return x[:3], 1.0 + x[3] * t
+    return E * np.sqrt(np.clip(w, 0.0, None))
 
 
 # _least_tilt acts only on a fit that least squares left near the edge-on end (L's eigenvalue
@@ -349,14 +312,21 @@ def _sym2_rows(a, b):
 
 
 def _complete_planar_rows(N):
-    """Rotation rows (F, 3) i_f, j_f from their in-plane parts N_f (F, 2, 2), i_z >= 0."""
-    n_i, n_j = N[:, 0], N[:, 1]
-    iz = np.sqrt(np.clip(1.0 - np.sum(n_i ** 2, axis=1), 0.0, None))
-    jz_mag = np.sqrt(np.clip(1.0 - np.sum(n_j ** 2, axis=1), 0.0, None))
-    # i . j = 0 fixes the sign of j_z relative to i_z (i_z j_z = -n_i . n_j).
-    sign = np.where(np.sum(n_i * n_j, axis=1) > 0, -1.0, 1.0)
-    jz = sign * jz_mag
-    return np.column_stack([n_i, iz]), np.column_stack([n_j, jz])
+    """Rotation rows (F, 3) i_f, j_f from their in-plane parts N_f (F, 2, 2), i_z >= 0.
+
+    The first two rows [N_f x_f] of a rotation are orthonormal: N_f N_f^T + x_f x_f^T = I, so N_f
+    has singular values 1 and c_f (the cosine of the tilt) and x_f = +-sqrt(1 - c_f^2) u_f, u_f its
+    second left singular vector. Noise breaks sigma_1 = 1; N_f is taken at its singular values
+    (1, sigma_2 / sigma_1) first. Completing each row on its own (x_i = sqrt(1 - |n_i|^2)) clips
+    one of the two to 0 whenever noise lifts its norm past 1, which near face-on is every other
+    frame, and turns the normal's image direction by up to 90 deg.
+    """
+    U, s, Vt = np.linalg.svd(N)
+    c = np.clip(s[:, 1] / np.maximum(s[:, 0], 1e-300), 0.0, 1.0)
+    block = np.einsum('fij,fj,fjk->fik', U, np.stack([np.ones_like(c), c], axis=1), Vt)
+    x = np.sqrt(1.0 - c * c)[:, None] * U[:, :, 1]
+    x = np.where(x[:, :1] < 0, -x, x)
+    return np.column_stack([block[:, 0], x[:, 0]]), np.column_stack([block[:, 1], x[:, 1]])
 
 
 def _continuous_mirrors(R):
@@ -575,8 +545,8 @@ def _solve(reg, camera):
     degenerate = reg.degenerate
     ones = np.ones(F)
     scales = ones.copy()
-    # A plane's rotations follow from orthographic views, or weak-perspective ones whose scale
-    # follows one linear trend (planar_metric_upgrade).
+    # A plane's rotations follow from its orthographic constraints (planar_metric_upgrade); under
+    # weak perspective its scales from the in-plane blocks afterwards.
     plane_solvable = degenerate == 'planar' and F >= 3 and n >= 4
     if degenerate == 'general':
         M_hat = reg.U[:, :3] * np.sqrt(reg.s[:3])                    # eq. 6
@@ -585,11 +555,12 @@ def _solve(reg, camera):
         scales = ones.copy() if camera == 'orthographic' else scales / scales.mean()
     elif plane_solvable:
         M_hat = reg.U[:, :2] * np.sqrt(reg.s[:2])
+        B = planar_metric_upgrade(M_hat)
+        N = np.stack([M_hat[:F] @ B, M_hat[F:] @ B], axis=1)
         if camera == 'weak-perspective':
-            B, scales = planar_metric_upgrade(M_hat, scale_trend=True)
-        else:
-            B = planar_metric_upgrade(M_hat)
-        N = np.stack([M_hat[:F] @ B, M_hat[F:] @ B], axis=1) / scales[:, None, None]
+            # N_f = s_f x (a block with singular values 1, cos tilt): s_f is its largest one.
+            s1 = np.linalg.svd(N, compute_uv=False)[:, 0]
+            scales = s1 / s1.mean()
         i, j = _complete_planar_rows(N)
         R = _continuous_mirrors(_nearest_rotation(np.stack([i, j, np.cross(i, j)], axis=1)))
     if degenerate == 'general' or plane_solvable:
