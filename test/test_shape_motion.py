@@ -276,7 +276,7 @@ def test_near_face_on_rotation_rows_are_completed_together():
     azimuth, spin = rng.uniform(0, 2 * np.pi, (2, F))
     R = (Rotation.from_rotvec(np.column_stack([tilt * np.cos(azimuth), tilt * np.sin(azimuth), np.zeros(F)]))
          * Rotation.from_rotvec(np.column_stack([np.zeros((F, 2)), spin]))).as_matrix()
-    i, j = _complete_planar_rows(R[:, :2, :2] + rng.normal(scale=5e-4, size=(F, 2, 2)))
+    i, j, _ = _complete_planar_rows(R[:, :2, :2] + rng.normal(scale=5e-4, size=(F, 2, 2)))
     np.testing.assert_allclose(np.sum(i * j, axis=1), 0.0, atol=1e-12)
     np.testing.assert_allclose(np.linalg.norm(i, axis=1), 1.0, atol=1e-12)
     np.testing.assert_allclose(np.linalg.norm(j, axis=1), 1.0, atol=1e-12)

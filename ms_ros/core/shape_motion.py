@@ -312,7 +312,8 @@ def _sym2_rows(a, b):
 
 
 def _complete_planar_rows(N):
-    """Rotation rows (F, 3) i_f, j_f from their in-plane parts N_f (F, 2, 2), i_z >= 0.
+    """(i_f, j_f, sigma_1): rotation rows (F, 3) from their in-plane parts N_f (F, 2, 2), i_z >= 0,
+    and each N_f's largest singular value (F,), its scale (1 under orthography).
 
     The first two rows [N_f x_f] of a rotation are orthonormal: N_f N_f^T + x_f x_f^T = I, so N_f
     has singular values 1 and c_f (the cosine of the tilt) and x_f = +-sqrt(1 - c_f^2) u_f, u_f its
@@ -326,7 +327,7 @@ def _complete_planar_rows(N):
     block = np.einsum('fij,fj,fjk->fik', U, np.stack([np.ones_like(c), c], axis=1), Vt)
     x = np.sqrt(1.0 - c * c)[:, None] * U[:, :, 1]
     x = np.where(x[:, :1] < 0, -x, x)
-    return np.column_stack([block[:, 0], x[:, 0]]), np.column_stack([block[:, 1], x[:, 1]])
+    return np.column_stack([block[:, 0], x[:, 0]]), np.column_stack([block[:, 1], x[:, 1]]), s[:, 0]
 
 
 def _continuous_mirrors(R):
@@ -556,12 +557,10 @@ def _solve(reg, camera):
     elif plane_solvable:
         M_hat = reg.U[:, :2] * np.sqrt(reg.s[:2])
         B = planar_metric_upgrade(M_hat)
-        N = np.stack([M_hat[:F] @ B, M_hat[F:] @ B], axis=1)
+        i, j, s1 = _complete_planar_rows(np.stack([M_hat[:F] @ B, M_hat[F:] @ B], axis=1))
         if camera == 'weak-perspective':
             # N_f = s_f x (a block with singular values 1, cos tilt): s_f is its largest one.
-            s1 = np.linalg.svd(N, compute_uv=False)[:, 0]
             scales = s1 / s1.mean()
-        i, j = _complete_planar_rows(N)
         R = _continuous_mirrors(_nearest_rotation(np.stack([i, j, np.cross(i, j)], axis=1)))
     if degenerate == 'general' or plane_solvable:
         R = R @ R[0].T                                               # gauge: R_0 = I
