@@ -567,6 +567,20 @@ def test_young_tracks_coming_into_view_beside_another_object_take_their_own_obje
     np.testing.assert_array_equal(out[~young], labels[~young])
 
 
+def test_young_tracks_beside_an_object_they_move_unlike_do_not_take_its_label_when_theirs_has_no_subspace():
+    # The far box coming back from behind the near one has too few long tracks left for a
+    # subspace: the near box's tests still apply to its new tracks (they move unlike it), and
+    # the far box passes untested. (Before, one object without a subspace turned off every
+    # test, and the neighbours' vote gave them the near box. Occlusion feature tracks at fit
+    # lag 3, seeds 69 / 77 / 85 / 156: 2.47 / 2.45 / 2.05 / 3.88 -> 2.11 / 2.24 / 1.78 / 3.78 %.)
+    seg, labels, cur_run, check, W, cols, bases, X, truth = _young_cluster_frame()
+    del bases[1]
+    out = seg._label_young(labels, cur_run, check, W, cols, bases, X)
+    young = labels < 0
+    np.testing.assert_array_equal(out[young], truth[young])
+    np.testing.assert_array_equal(out[~young], labels[~young])
+
+
 def test_a_plane_is_posed_over_the_longer_pose_history():
     # A plane's tilt is poorly fixed by one 30-frame window (C-K section 8); over the 60 frames
     # of pose_history the 30-frame relative rotation is several times more accurate.

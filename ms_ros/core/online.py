@@ -1788,15 +1788,20 @@ class OnlineSegmenter:
                                       np.log((1 - q) / (objs.size - 1)))
         moving = np.flatnonzero(cur_run[young] >= 2)
         misfit = np.zeros((young.size, objs.size))
-        if bases and moving.size and all(int(o) in bases for o in objs):
+        tested = np.flatnonzero([int(o) in bases for o in objs])
+        if moving.size and tested.size:
             lengths = np.minimum(cur_run[young[moving]], W.shape[0] // 2)
-            fits = [bases[int(o)] for o in objs]
-            # (_label's tests too: the rms in each object's noise, and its velocity gate.)
+            fits = [bases[int(objs[j])] for j in tested]
+            # (_label's tests too: the rms in each object's noise, and its velocity gate.) An
+            # object with too few long tracks for a subspace passes untested: the few left of
+            # one coming back from behind another (its new tracks, born beside the occluder's
+            # edge, would otherwise take the occluder's label from their neighbours' vote).
             e2, rms = self._misfits(W, X, lengths, cols[young[moving]], fits)
-            for j, (_, U, noise, _) in enumerate(fits):
-                dof = np.maximum(2 * lengths - U.shape[1], 1)
-                log_post[moving, j] += -0.5 * e2[j] / noise ** 2 - dof * np.log(noise)
-            misfit[moving] = rms.T
+            if tested.size == objs.size:
+                for j, (_, U, noise, _) in zip(tested, fits):
+                    dof = np.maximum(2 * lengths - U.shape[1], 1)
+                    log_post[moving, j] += -0.5 * e2[j] / noise ** 2 - dof * np.log(noise)
+            misfit[np.ix_(moving, tested)] = rms.T
         # The posterior only ranks the objects in view: one the track does not fit or moves
         # unlike (_label's tests) is out, and a track no object passes (an entering object's,
         # say) stays unassigned.
