@@ -581,6 +581,32 @@ def test_young_tracks_beside_an_object_they_move_unlike_do_not_take_its_label_wh
     np.testing.assert_array_equal(out[~young], labels[~young])
 
 
+def test_the_velocity_gate_follows_a_turning_body_across_the_image():
+    # A body turning in the image plane moves 2 px/frame faster at one edge than the other; a
+    # still cluster just beyond that edge moves 3.7 px/frame unlike the edge, but within the
+    # spread of the body's velocities about their median (the gate before: all passed).
+    from types import SimpleNamespace
+    rng = np.random.default_rng(3)
+    t = np.arange(4)[:, None, None]
+    P = rng.uniform(-100, 100, (150, 2))
+    turn = 0.02 * t
+    c, s = np.cos(turn), np.sin(turn)
+    body = np.concatenate([c * P[None, :, :1] - s * P[None, :, 1:], s * P[None, :, :1] + c * P[None, :, 1:]], axis=2)
+    body = body + np.array([300.0, 240.0]) + np.array([4.0, -1.5]) * t
+    still = np.array([430.0, 200.0]) + rng.uniform(-20, 20, (20, 2)) + np.array([0.3, 0.3]) * t
+    X = np.concatenate([body, still], axis=1) + rng.normal(scale=0.1, size=(4, 170, 2))
+    seg = OnlineSegmenter()
+    seg.window = SimpleNamespace(sigma=np.full(170, 0.1))
+    members = np.arange(100)
+    gate = seg._moves_as(X, np.arange(170), [members])[0]
+    assert gate[:150].all()                 # the body's own tracks, its far edges too
+    assert not gate[150:].any()
+    # (The one-velocity gate: the median's 90th-percentile spread would have let them in.)
+    v = (X[-1] - X[0]) / 3
+    spread = np.percentile(np.linalg.norm(v[members] - np.median(v[members], axis=0), axis=1), 90)
+    assert (np.linalg.norm(v[150:] - np.median(v[members], axis=0), axis=1) < 2 * spread + 1).all()
+
+
 def test_a_plane_is_posed_over_the_longer_pose_history():
     # A plane's tilt is poorly fixed by one 30-frame window (C-K section 8); over the 60 frames
     # of pose_history the 30-frame relative rotation is several times more accurate.

@@ -76,6 +76,10 @@ _REJOIN_VELOCITY_SLACK = 1.0
 # object's members' spread about their median, plus the slack (px/frame) (_moves_as).
 _VELOCITY_GATE_FACTOR = 2.0
 _VELOCITY_GATE_SLACK = 1.0
+# The members' velocity near a position (_velocity_field): the median of this many nearest,
+# of those within _FIELD_CORE median absolute deviations of their median position.
+_FIELD_NEIGHBOURS = 8
+_FIELD_CORE = 3.0
 # Share of its most tracks an object needs in view for its image footprint to be remembered.
 _FOOTPRINT_SHARE = 0.8
 # Tracks an object needs over a span for its rotation over that span (C-K section 2.2).
@@ -655,6 +659,35 @@ def _subspace_residuals(W, lengths, columns, fits):
             c, *_ = np.linalg.lstsq(U[rows], r[rows, i], rcond=None)
             e2[j, i] = np.sum((r[rows, i] - U[rows] @ c) ** 2)
     return e2
+
+
+def _velocity_field(positions, velocities, at):
+    """((n, 2) an object's image velocity predicted at positions `at`, spread px/frame) from its
+    members' positions and velocities (m, 2): the median velocity of the _FIELD_NEIGHBOURS
+    members nearest each position, and the 90th percentile of the members' own distances from
+    that of their neighbours (leave one out).
+
+    A turning body's image velocity changes across it (by 1-3 px/frame on the occlusion
+    scene's near box), so one velocity for all of it lets pass a far box's tracks that barely
+    move; near a position its velocity is nearly one. Members far off the object's spatial
+    core (beyond _FIELD_CORE median absolute deviations: another body's tracks a fit took
+    in, all on one side) are left out, so they neither vote nor widen the spread.
+    """
+    origin = np.median(positions, axis=0)
+    mad = np.maximum(np.median(np.abs(positions - origin), axis=0), 1.0)
+    core = (np.abs(positions - origin) <= _FIELD_CORE * mad).all(axis=1)
+    if core.sum() > _FIELD_NEIGHBOURS:
+        positions, velocities = positions[core], velocities[core]
+    k = min(_FIELD_NEIGHBOURS, positions.shape[0] - 1)
+    tree = cKDTree(positions)
+    _, own = tree.query(positions, k=k + 1)
+    spread = np.percentile(np.linalg.norm(velocities - np.median(velocities[own[:, 1:]], axis=1), axis=1), 90)
+    predicted = np.full(at.shape, np.nan)
+    finite = np.isfinite(at).all(axis=1)
+    if finite.any():
+        _, near = tree.query(at[finite], k=k)
+        predicted[finite] = np.median(velocities[near.reshape(-1, k)], axis=1)
+    return predicted, spread
 
 
 class OnlineSegmenter:
@@ -1719,8 +1752,16 @@ class OnlineSegmenter:
     def _moves_as(self, X, cols, member_cols, steps=3):
         """(objects, features) whether each feature (window column cols) moves in the image as
         each object's members (member_cols) do over the last `steps` frames: its mean step
-        within _VELOCITY_GATE_FACTOR times the members' 90th-percentile spread about their
-        median step, plus _VELOCITY_GATE_SLACK px/frame (True where either is unknown).
+        within _VELOCITY_GATE_FACTOR times (the spread of the members' steps about their
+        neighbours', _velocity_field, plus the feature's own step noise when it was seen over
+        fewer steps), plus _VELOCITY_GATE_SLACK px/frame, of the members' step near it (True
+        where either is unknown).
+
+        (About one median step for the whole object, as before, the near box of occlusion seed
+        156 spread 1.6 px/frame, and the far box's tracks coming out beside it at 3.8 px/frame
+        from that median passed as its own; its neighbours' steps spread 0.7. Feature tracks at
+        fit lag 3: occlusion + enter-leave 140..159 29 -> 31 of 40 pass, mean misclassification
+        0.89 -> 0.76 %.)
 
         A track a few frames long has few rows for the subspace test, and one object's 3-D
         affine subspace over 3-5 frames takes in nearly any track that moves linearly: the far
@@ -1736,14 +1777,21 @@ class OnlineSegmenter:
         with np.errstate(invalid='ignore'):
             v = np.where(seen[..., None], step, 0.0).sum(axis=0) / n[:, None]
         out = np.ones((len(member_cols), cols.size), bool)
+        where = X[-1]
+        # A track seen over fewer steps than the members' has a noisier mean step. (Its
+        # tracker's std, when X is the window's.)
+        window_sigma = self.window.sigma
+        sigma = (np.nan_to_num(window_sigma[cols], nan=SIGMA_FLOOR) if window_sigma.size == X.shape[1]
+                 else SIGMA_FLOOR)
+        own_noise = np.sqrt(2.0) * sigma * np.maximum(1.0 / np.maximum(n[cols], 1) - 1.0 / steps, 0.0)
         for j, members in enumerate(member_cols):
-            vm = v[members][n[members] > 0]
-            if vm.shape[0] < _MIN_MEMBERS:
+            members = members[(n[members] > 0) & np.isfinite(where[members]).all(axis=1)]
+            if members.size < _MIN_MEMBERS:
                 continue
-            centre = np.median(vm, axis=0)
-            spread = np.percentile(np.linalg.norm(vm - centre, axis=1), 90)
-            dist = np.linalg.norm(v[cols] - centre, axis=1)
-            out[j] = ~(dist > _VELOCITY_GATE_FACTOR * spread + _VELOCITY_GATE_SLACK)
+            predicted, spread = _velocity_field(where[members], v[members], where[cols])
+            dist = np.linalg.norm(v[cols] - predicted, axis=1)
+            dist = np.where(np.isfinite(dist), dist, 0.0)
+            out[j] = ~(dist > _VELOCITY_GATE_FACTOR * (spread + own_noise) + _VELOCITY_GATE_SLACK)
         return out
 
     def _label_young(self, labels, cur_run, check, W, cols, bases, X):
