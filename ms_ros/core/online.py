@@ -73,7 +73,8 @@ _REJOIN_MISFIT = 1.5
 _REJOIN_VELOCITY_MARGIN = 2.0
 _REJOIN_VELOCITY_SLACK = 1.0
 # A track joins an object between fits only if its image velocity is within this factor of the
-# object's members' spread about their median, plus the slack (px/frame) (_moves_as).
+# spread of the object's members' velocities about their neighbours' (plus its own step noise),
+# plus the slack (px/frame), of the members' velocity near it (_moves_as, _velocity_field).
 _VELOCITY_GATE_FACTOR = 2.0
 _VELOCITY_GATE_SLACK = 1.0
 # The members' velocity near a position (_velocity_field): the median of this many nearest,
@@ -1845,6 +1846,7 @@ class OnlineSegmenter:
             # one coming back from behind another (its new tracks, born beside the occluder's
             # edge, would otherwise take the occluder's label from their neighbours' vote).
             e2, rms = self._misfits(W, X, lengths, cols[young[moving]], fits)
+            # (The likelihoods rank the objects only when each has one: else the prior does.)
             if tested.size == objs.size:
                 for j, (_, U, noise, _) in zip(tested, fits):
                     dof = np.maximum(2 * lengths - U.shape[1], 1)
