@@ -1052,6 +1052,42 @@ def test_a_split_into_two_halves_far_apart_in_the_image_needs_less_gain():
     assert seg._window_order(dict(out), N, T, apart={2: 5.0})[0] == 2
 
 
+def test_a_split_into_halves_that_move_apart_needs_less_gain():
+    # A still box's tracks fit a moving one's affine subspace over a short window nearly as
+    # well as their own: split off, they gain 0.9-1.9 against the bar of 3 (the occlusion far
+    # box coming back). Their velocities are far apart, as two halves of one body's are not.
+    from ms_ros.core.online import _SPEED_BAR, _group_residuals, _split_speeds
+    rng = np.random.default_rng(6)
+    T, n = 12, 40
+    t = np.arange(T)[:, None, None]
+    moving = rng.uniform(-60, 60, (1, n, 2)) + [200.0, 200.0] + np.array([4.0, -1.0]) * t
+    still = rng.uniform(-30, 30, (1, n, 2)) + [300.0, 200.0] + 0.0 * t
+    X = np.concatenate([moving, still], axis=1) + rng.normal(scale=0.3, size=(T, 2 * n, 2))
+    truth = np.repeat([0, 1], n)
+    one = np.zeros(2 * n, np.int64)
+    assert _split_speeds({1: (one,), 2: (truth,)}, X)[1] > 3.0
+    body = X[:, truth == 0]                                 # one body cut in two
+    cut = (np.arange(n) < n // 2).astype(np.int64)
+    assert _split_speeds({1: (np.zeros(n, np.int64),), 2: (cut,)}, body)[1] < 1.0
+    # The order: with every object but one gone (allow_one), a split gaining a third of the bar
+    # or more makes two objects when its halves move apart, and not otherwise.
+    W = np.concatenate([X[..., 0], X[..., 1]], axis=0)
+    N = 2 * n
+    seg = OnlineSegmenter()
+    seg._order = 1                                  # settled: bar = order_gain
+    bar = seg.order_gain
+    g = 0.5 * (1.0 + _SPEED_BAR) * bar
+    out = {}
+    for k, lab in {1: one, 2: truth}.items():
+        out[k] = (lab, _mean_subspace_distance(W, lab, k), {1: 0.0, 2: 0.9}[k], _group_residuals(W, lab, k), None)
+    out[2] = (truth, out[1][1] * N / (N + 4.0 * g)) + out[2][2:]
+    _, _, _, raw, _ = seg._window_order(dict(out), N, T, allow_one=True)
+    assert _SPEED_BAR * bar <= raw[1] < bar
+    assert seg._window_order(dict(out), N, T, allow_one=True)[0] == 1
+    assert seg._window_order(dict(out), N, T, allow_one=True, moving={1: 3.0})[0] == 2
+    assert seg._window_order(dict(out), N, T, allow_one=True, moving={1: 1.0})[0] == 1
+
+
 def _joining_factory(scene, join):
     """Oracle factory whose n-th fit (from 1) joins true bodies 1 and 2 when join(n) holds."""
     truth_by_u = _truth_by_u(scene)

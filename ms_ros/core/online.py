@@ -114,13 +114,14 @@ BACKGROUND_MODES = (False, True, None, 'off', 'thread', 'process')
 
 
 def _fit(factory, params, Xs, sigma, warm=None, tracks=None):
-    """(labels, rank, seconds, order candidates, rigid splits, candidates checked, apart splits)
-    of one batch segmentation, or the exception it raised.
+    """(labels, rank, seconds, order candidates, rigid splits, candidates checked, apart splits,
+    moving-apart splits) of one batch segmentation, or the exception it raised.
 
     warm: extra fit() arguments of a warm start (init_labels, init_rank; sim only). tracks:
     ((whole-window trajectories, pixel sigma) of the fitted features, candidate counts to
     check) for the epipolar check (perspective; _epipolar_outcome), else None: no rigid
-    splits ({}), nothing checked (None). Apart splits: _split_apartness at the window's newest frame."""
+    splits ({}), nothing checked (None). Apart splits: _split_apartness at the window's newest
+    frame; moving-apart splits: _split_speeds over its last frames."""
     t0 = time.perf_counter()
     try:
         seg = factory(**params)
@@ -135,7 +136,9 @@ def _fit(factory, params, Xs, sigma, warm=None, tracks=None):
         if tracks is not None:
             labels, orders, rigid, checked = _epipolar_outcome(labels, orders, *tracks)
         apart = _split_apartness(orders, Xs[-1]) if orders else {}
-        return labels, getattr(seg, 'rank_', None), time.perf_counter() - t0, orders, rigid, checked, apart
+        moving = _split_speeds(orders, Xs) if orders else {}
+        return (labels, getattr(seg, 'rank_', None), time.perf_counter() - t0, orders, rigid, checked,
+                apart, moving)
     except (ValueError, ArithmeticError, np.linalg.LinAlgError, RuntimeError) as exc:
         return exc
 
@@ -202,6 +205,29 @@ def _split_apartness(orders, P):
     return out
 
 
+def _split_speeds(orders, Xs, steps=3):
+    """{k: how far apart the two halves of the group that the (k + 1)-object candidate splits
+    from the k-object one move in the image}: the distance between their median velocities
+    over the window's last `steps` frames, over the sum of their 90th-percentile spreads along
+    it plus half a pixel a frame."""
+    v = (Xs[-1] - Xs[-1 - steps]) / steps
+    out = {}
+    for k in [k for k in orders if k != 'noise' and k + 1 in orders]:
+        fine = orders[k + 1][0]
+        parent, parent_of = _split_parent(orders[k][0], fine, k + 1)
+        if parent is None:
+            continue
+        halves = [v[fine == g] for g in np.flatnonzero(parent_of == parent)[:2]]
+        if min(len(h) for h in halves) < 2 or not all(np.isfinite(h).all() for h in halves):
+            continue
+        m = [np.median(h, axis=0) for h in halves]
+        gap = float(np.linalg.norm(m[1] - m[0]))
+        d = (m[1] - m[0]) / max(gap, 1e-9)
+        spread = sum(float(np.percentile(np.abs((h - c) @ d), 90)) for h, c in zip(halves, m))
+        out[k] = gap / (spread + 0.5)
+    return out
+
+
 def _one_body_split(coarse, fine, geometry):
     """Whether the fine labelling splits a coarse group that its epipolar geometry shows to be
     one rigid body (epipolar.WindowGeometry.one_body, over the fit's features). Under
@@ -225,6 +251,15 @@ def _one_body_split(coarse, fine, geometry):
 # _APART_BAR of the bar.
 _APART_GAP = 10.0
 _APART_BAR = 2.0 / 3.0
+# A still body's tracks fit a moving one's affine subspace over a short window nearly as well as
+# their own (a large lever arm stands in for not moving): the occlusion scene's far box coming
+# back from behind the near one, split off from it, gains 0.9-1.9 over 11-13 frames against the
+# bar of 3. Their image velocities, 0 against 4 px/frame, are far apart, as those of two halves
+# of one body are not (_split_speeds: that split 3.2-3.4, the two boxes' 1.9-2.8 while both were
+# in view, splits of one box in the same windows 0.0-0.5). Such a split needs _SPEED_BAR of the
+# bar. (Occlusion features 171 at fit lag 3: 5.6 -> 1.8 %.)
+_SPEED_SEP = 1.5
+_SPEED_BAR = 1.0 / 3.0
 
 # A k-object cut is replaced by one merged from the (k + 1)-object cut (_one_body_merge) only
 # when that raises the share of tracks their own group's F accepts by more than this; and the
@@ -1074,10 +1109,10 @@ class OnlineSegmenter:
             self.segmenter_errors += 1
             self.last_error = f'{type(outcome).__name__}: {outcome}'
             return False
-        labels, self._rank, self._segment_seconds, orders, rigid, checked, apart = outcome
+        labels, self._rank, self._segment_seconds, orders, rigid, checked, apart, moving = outcome
         if orders and self.n_objects is None:
             n_fit = int(np.unique(labels[labels >= 0]).size)
-            labels = self._consistent_order(labels, orders, ids_sel, T, rigid, apart)
+            labels = self._consistent_order(labels, orders, ids_sel, T, rigid, apart, moving)
             if checked is not None and self._order != n_fit and self._order not in checked:
                 # The order jumped past the candidates the worker checked (rare): check here.
                 X = self.window.trajectories(ids_sel)
@@ -1385,7 +1420,7 @@ class OnlineSegmenter:
             held[np.flatnonzero(in_view)[np.isin(prev, vanishing)]] = True
         return held
 
-    def _window_order(self, orders, N, T, allow_one=False, rigid=None, apart=None):
+    def _window_order(self, orders, N, T, allow_one=False, rigid=None, apart=None, moving=None):
         """(object count this window supports, whether the evidence is strong).
 
         Going from k to k+1 objects must lower the total squared distance to the subspaces by
@@ -1394,7 +1429,8 @@ class OnlineSegmenter:
         than an object (mean + 3 directions) or, unless it gains four times that, a much
         worse silhouette. The tau rule of the batch segmenter compares mean residuals only,
         which noise dominates in short windows. A split into two halves far apart in the image
-        (apart: _split_apartness, at least _APART_GAP) needs _APART_BAR of that gain.
+        (apart: _split_apartness, at least _APART_GAP) needs _APART_BAR of that gain; one into
+        two halves that move apart (moving: _split_speeds, at least _SPEED_SEP) _SPEED_BAR.
         """
         # The noise of the best fit, but not below order_noise_floor pixels: splitting a body
         # lowers the affine model's own error too, which dominates with sub-pixel tracks.
@@ -1408,6 +1444,7 @@ class OnlineSegmenter:
         # The first model has no history to confirm it: it asks for more evidence.
         bar = self.order_gain * (1.5 if self._order is None else 1.0)
         far_apart = {k for k, gap in (apart or {}).items() if gap >= _APART_GAP}
+        moving_apart = {k for k, sep in (moving or {}).items() if sep >= _SPEED_SEP}
         unit = 4.0 * max(floor, 1e-12)         # a gain's unit: one more subspace fitted to noise
         for k in sorted(orders):
             if k + 1 not in orders:
@@ -1446,10 +1483,13 @@ class OnlineSegmenter:
                 valid = valid and not settled
             gains[k] = gain if valid else 0.0
         k, strong = min([o for o in orders if o >= 2] or [1]), False
-        while gains.get(k, 0.0) >= bar * (_APART_BAR if k in far_apart else 1.0):
+        def split_bar(k):
+            return bar * (_SPEED_BAR if k in moving_apart else _APART_BAR if k in far_apart else 1.0)
+
+        while gains.get(k, 0.0) >= split_bar(k):
             strong = gains[k] >= 4.0 * self.order_gain
             k += 1
-        if allow_one and k == 2 and 1 in raw and raw[1] < bar:
+        if allow_one and k == 2 and 1 in raw and raw[1] < split_bar(1):
             # No split of the window gains what two bodies would: one object (its count judged
             # on the plain gain: the checks above are for adding an object, not for keeping one).
             # Only once all but one object left the view, or one is all there was: two bodies
@@ -1568,7 +1608,7 @@ class OnlineSegmenter:
             self._fit_frame <= self._order_since + self.order_persistence
             or self._fits_since_order < _GRACE_FITS)
 
-    def _consistent_order(self, labels, orders, feature_ids, T, rigid=None, apart=None):
+    def _consistent_order(self, labels, orders, feature_ids, T, rigid=None, apart=None, moving=None):
         """Labels of the object count kept over time (hysteresis on the per-window model order).
 
         A change of the number of objects is adopted when successive fits keep asking for it
@@ -1582,7 +1622,7 @@ class OnlineSegmenter:
         in_view = self._objects_in_view(feature_ids) if self._order is not None else 0
         allow_one = self._order is not None and (self._order == 1 or in_view < self._order)
         k_w, strong, gains, raw, checked = ((n_fit, False, {}, {}, {}) if n_fit <= 1
-                                            else self._window_order(orders, N, T, allow_one, rigid, apart))
+                                            else self._window_order(orders, N, T, allow_one, rigid, apart, moving))
         if self._order is not None and n_fit > k_w and self._fit_count_counts(n_fit, k_w, raw, allow_one):
             k_w = n_fit
         if self._order is not None and k_w < self._order:
