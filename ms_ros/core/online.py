@@ -185,20 +185,27 @@ def _epipolar_outcome(labels, orders, tracks, near=None):
     return labels, orders, rigid, done
 
 
+def _split_halves(orders, values):
+    """(k, [values of the two halves]) for each k whose (k + 1)-object candidate splits one group
+    of the k-object one: the rows of `values` (N, ...) of the split group's two halves, each of
+    at least 2 tracks and finite."""
+    for k in [k for k in orders if k != 'noise' and k + 1 in orders]:
+        fine = orders[k + 1][0]
+        parent, parent_of = _split_parent(orders[k][0], fine, k + 1)
+        if parent is None:
+            continue
+        halves = [values[fine == g] for g in np.flatnonzero(parent_of == parent)[:2]]
+        if min(len(h) for h in halves) >= 2 and all(np.isfinite(h).all() for h in halves):
+            yield k, halves
+
+
 def _split_apartness(orders, P):
     """{k: how far apart in the image lie the two halves of the group that the (k + 1)-object
     candidate splits from the k-object one}: the gap between their nearest tracks, in units of
     the tracks' own median spacing to their nearest neighbour (the larger of the two halves'),
     at the positions P (N, 2) of the window's newest frame."""
     out = {}
-    for k in [k for k in orders if k != 'noise' and k + 1 in orders]:
-        fine = orders[k + 1][0]
-        parent, parent_of = _split_parent(orders[k][0], fine, k + 1)
-        if parent is None:
-            continue
-        halves = [P[fine == g] for g in np.flatnonzero(parent_of == parent)[:2]]
-        if min(len(h) for h in halves) < 2 or not all(np.isfinite(h).all() for h in halves):
-            continue
+    for k, halves in _split_halves(orders, P):
         trees = [cKDTree(h) for h in halves]
         spacing = max(float(np.median(t.query(h, k=2)[0][:, 1])) for t, h in zip(trees, halves))
         out[k] = float(trees[0].query(halves[1])[0].min()) / max(spacing, 1e-9)
@@ -210,16 +217,8 @@ def _split_speeds(orders, Xs, steps=3):
     from the k-object one move in the image}: the distance between their median velocities
     over the window's last `steps` frames, over the sum of their 90th-percentile spreads along
     it plus half a pixel a frame."""
-    v = (Xs[-1] - Xs[-1 - steps]) / steps
     out = {}
-    for k in [k for k in orders if k != 'noise' and k + 1 in orders]:
-        fine = orders[k + 1][0]
-        parent, parent_of = _split_parent(orders[k][0], fine, k + 1)
-        if parent is None:
-            continue
-        halves = [v[fine == g] for g in np.flatnonzero(parent_of == parent)[:2]]
-        if min(len(h) for h in halves) < 2 or not all(np.isfinite(h).all() for h in halves):
-            continue
+    for k, halves in _split_halves(orders, (Xs[-1] - Xs[-1 - steps]) / steps):
         m = [np.median(h, axis=0) for h in halves]
         gap = float(np.linalg.norm(m[1] - m[0]))
         d = (m[1] - m[0]) / max(gap, 1e-9)
