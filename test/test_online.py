@@ -1189,3 +1189,42 @@ def test_a_wrong_first_object_count_is_mended_as_soon_with_a_fit_every_third_fra
             errors.append(misclassification(out.labels, np.array([by_id[i] for i in out.ids.tolist()])))
     assert counts[0] == 2 and all(c == 3 for c in counts[3:]), counts       # measured 222333...
     assert np.mean(errors) < 0.05, np.mean(errors)                           # measured 3.96 %
+
+
+def test_a_split_that_gains_only_what_two_foreign_tracks_cost_adds_no_object():
+    # One box: a face (a plane) and the rest. Two neighbouring tracks of another motion (an
+    # entering box's first tracks) lie far from the box's subspace; cut off with the face, they
+    # take the spare direction of the face's 3-D subspace, and the split gains what they cost.
+    # Without them (they bend the face's subspace: subspace.bending_members) it gains nothing.
+    from ms_ros.core import subspace
+    from ms_ros.core.online import _group_residuals, _robust_drops
+    rng = np.random.default_rng(7)
+    T, n = 16, 60
+    R = Rotation.from_rotvec(np.outer(np.linspace(0, 1, T), [0.2, 0.3, 0.1])).as_matrix()
+    face = np.vstack([rng.uniform(-50, 50, (2, n)), np.full((1, n), 40.0)])
+    rest = rng.uniform(-50, 50, (3, n))
+    box = np.einsum('fij,jp->fpi', R[:, :2], np.hstack([face, rest])) + [300.0, 240.0]
+    t = np.arange(T)[:, None, None]
+    foreign = np.array([[40.0, 100.0], [42.0, 101.0]])[None] + np.array([3.0, 0.5]) * t + 0.05 * t ** 2
+    X = np.concatenate([box, foreign], axis=1) + rng.normal(scale=0.1, size=(T, 2 * n + 2, 2))
+    W = np.concatenate([X[..., 0], X[..., 1]], axis=0)
+    N = 2 * n + 2
+    split = np.r_[np.zeros(n), np.ones(n), np.zeros(2)].astype(np.int64)   # face + foreign, rest
+    bent = subspace.bending_members(W, split == 0, 3)
+    assert sorted(bent.tolist()) == [2 * n, 2 * n + 1]
+    one = np.zeros(N, np.int64)
+    out = {}
+    for k, lab in {1: one, 2: split}.items():
+        out[k] = (lab, _mean_subspace_distance(W, lab, k), {1: 0.0, 2: 0.9}[k], _group_residuals(W, lab, k), None)
+    seg = OnlineSegmenter()
+    seg._order = 1                                  # settled: bar = order_gain
+    raw = seg._window_order(dict(out), N, T, allow_one=True)[3]
+    assert raw[1] > 4.0 * seg.order_gain             # the plain gain: strong evidence
+    lone = _robust_drops(out, W)
+    assert seg._window_order(dict(out), N, T, allow_one=True, lone=lone)[3][1] == 0.0
+    assert seg._window_order(dict(out), N, T, allow_one=True, lone=lone)[0] == 1
+    # A second body's split keeps its gain: no track of it bends a subspace.
+    W2, truth = _three_turning_bodies(8)
+    two = np.minimum(truth, 1)
+    orders = {2: (two,), 3: (truth,)}
+    assert _robust_drops(orders, W2) == {}

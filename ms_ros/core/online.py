@@ -115,13 +115,14 @@ BACKGROUND_MODES = (False, True, None, 'off', 'thread', 'process')
 
 def _fit(factory, params, Xs, sigma, warm=None, tracks=None):
     """(labels, rank, seconds, order candidates, rigid splits, candidates checked, apart splits,
-    moving-apart splits) of one batch segmentation, or the exception it raised.
+    moving-apart splits, robust drops) of one batch segmentation, or the exception it raised.
 
     warm: extra fit() arguments of a warm start (init_labels, init_rank; sim only). tracks:
     ((whole-window trajectories, pixel sigma) of the fitted features, candidate counts to
     check) for the epipolar check (perspective; _epipolar_outcome), else None: no rigid
     splits ({}), nothing checked (None). Apart splits: _split_apartness at the window's newest
-    frame; moving-apart splits: _split_speeds over its last frames."""
+    frame; moving-apart splits: _split_speeds over its last frames; robust drops:
+    _robust_drops."""
     t0 = time.perf_counter()
     try:
         seg = factory(**params)
@@ -137,8 +138,9 @@ def _fit(factory, params, Xs, sigma, warm=None, tracks=None):
             labels, orders, rigid, checked = _epipolar_outcome(labels, orders, *tracks)
         apart = _split_apartness(orders, Xs[-1]) if orders else {}
         moving = _split_speeds(orders, Xs) if orders else {}
+        lone = _robust_drops(orders, W, d)
         return (labels, getattr(seg, 'rank_', None), time.perf_counter() - t0, orders, rigid, checked,
-                apart, moving)
+                apart, moving, lone)
     except (ValueError, ArithmeticError, np.linalg.LinAlgError, RuntimeError) as exc:
         return exc
 
@@ -183,6 +185,39 @@ def _epipolar_outcome(labels, orders, tracks, near=None):
             # The fit chose that count: its labels are the merged cut, reassigned.
             labels = orders[n_fit][0] if n_fit in done else geometry.reassign(orders[n_fit][0])
     return labels, orders, rigid, done
+
+
+def _robust_drops(orders, W, d=3):
+    """{k: the drop in total squared subspace distance from the k-object candidate to the
+    (k + 1)-object one with the members that bent a group's subspace in either (up to 2 per
+    group, subspace.bending_members) left out of both and of both's fits}, for the steps
+    where some member did (complete W only, else {}).
+
+    A few tracks of another motion in a group swing its subspace, so that all its members fit
+    it worse, and a split that moves them (or a flat face that takes them in its spare
+    direction) gains what they cost: in enter-leave images 176 the staying box with one
+    entering-box track split into a face (with the track) and the rest on gains of 15-29
+    over frames 15-21. Such gains are no object's (_window_order)."""
+    if not orders or not np.isfinite(W).all():
+        return {}
+    counts = sorted(k for k in orders if k != 'noise')
+    bent = {}
+    for k in counts:
+        labels = orders[k][0]
+        bent[k] = np.zeros(labels.size, bool)
+        for j in range(k):
+            bent[k][subspace.bending_members(W, labels == j, d)] = True
+
+    def total(k, leave_out):
+        labels = np.where(leave_out, -1, orders[k][0])
+        cols = np.flatnonzero(labels >= 0)
+        return float(np.sum(subspace.affine_subspace_distances(W, labels, k, d)[labels[cols], cols]))
+
+    out = {}
+    for k in counts:
+        if k + 1 in orders and bent[k + 1].any():
+            out[k] = total(k, bent[k + 1]) - total(k + 1, bent[k + 1])
+    return out
 
 
 def _split_halves(orders, values):
@@ -1108,10 +1143,10 @@ class OnlineSegmenter:
             self.segmenter_errors += 1
             self.last_error = f'{type(outcome).__name__}: {outcome}'
             return False
-        labels, self._rank, self._segment_seconds, orders, rigid, checked, apart, moving = outcome
+        labels, self._rank, self._segment_seconds, orders, rigid, checked, apart, moving, lone = outcome
         if orders and self.n_objects is None:
             n_fit = int(np.unique(labels[labels >= 0]).size)
-            labels = self._consistent_order(labels, orders, ids_sel, T, rigid, apart, moving)
+            labels = self._consistent_order(labels, orders, ids_sel, T, rigid, apart, moving, lone)
             if checked is not None and self._order != n_fit and self._order not in checked:
                 # The order jumped past the candidates the worker checked (rare): check here.
                 X = self.window.trajectories(ids_sel)
@@ -1419,7 +1454,7 @@ class OnlineSegmenter:
             held[np.flatnonzero(in_view)[np.isin(prev, vanishing)]] = True
         return held
 
-    def _window_order(self, orders, N, T, allow_one=False, rigid=None, apart=None, moving=None):
+    def _window_order(self, orders, N, T, allow_one=False, rigid=None, apart=None, moving=None, lone=None):
         """(object count this window supports, whether the evidence is strong).
 
         Going from k to k+1 objects must lower the total squared distance to the subspaces by
@@ -1430,6 +1465,8 @@ class OnlineSegmenter:
         which noise dominates in short windows. A split into two halves far apart in the image
         (apart: _split_apartness, at least _APART_GAP) needs _APART_BAR of that gain; one into
         two halves that move apart (moving: _split_speeds, at least _SPEED_SEP) _SPEED_BAR.
+        No gain is more than it is without the few tracks that bent a subspace (lone:
+        _robust_drops).
         """
         # The noise of the best fit, but not below order_noise_floor pixels: splitting a body
         # lowers the affine model's own error too, which dominates with sub-pixel tracks.
@@ -1461,6 +1498,14 @@ class OnlineSegmenter:
                 # over-split go), nor as the batch fit's own count (raw: _fit_count_counts).
                 gain = N * (min(base, _refined_distance(orders[k], k))
                             - min(rss, _refined_distance(orders[k + 1], k + 1))) / unit
+            if lone and k in lone and k not in far_apart:
+                # What a track or two of another motion gain is no object's (and less than one
+                # more subspace fitted to noise gains is none). Not for a split into halves far
+                # apart, which tracks riding on a subspace do not make: an entering box's few
+                # tracks along the border carry its strip's directions on a few of them
+                # (enter-leave images 2: its split from the leaving box, 2.1 -> 1.3).
+                robust = lone[k] / unit if lone[k] >= unit else 0.0
+                raw[k], gain = min(raw[k], robust), min(gain, robust)
             # Three groups have a lower silhouette than two as a rule: the silhouette guards
             # moderate gains only, not a strong one (four times the bar).
             sil_ok = sil >= orders[k][2] - self.order_silhouette_drop or gain >= 4.0 * bar
@@ -1607,7 +1652,8 @@ class OnlineSegmenter:
             self._fit_frame <= self._order_since + self.order_persistence
             or self._fits_since_order < _GRACE_FITS)
 
-    def _consistent_order(self, labels, orders, feature_ids, T, rigid=None, apart=None, moving=None):
+    def _consistent_order(self, labels, orders, feature_ids, T, rigid=None, apart=None, moving=None,
+                          lone=None):
         """Labels of the object count kept over time (hysteresis on the per-window model order).
 
         A change of the number of objects is adopted when successive fits keep asking for it
@@ -1621,7 +1667,7 @@ class OnlineSegmenter:
         in_view = self._objects_in_view(feature_ids) if self._order is not None else 0
         allow_one = self._order is not None and (self._order == 1 or in_view < self._order)
         k_w, strong, gains, raw, checked = ((n_fit, False, {}, {}, {}) if n_fit <= 1
-                                            else self._window_order(orders, N, T, allow_one, rigid, apart, moving))
+                                            else self._window_order(orders, N, T, allow_one, rigid, apart, moving, lone))
         if self._order is not None and n_fit > k_w and self._fit_count_counts(n_fit, k_w, raw, allow_one):
             k_w = n_fit
         if self._order is not None and k_w < self._order:

@@ -185,6 +185,44 @@ def subspace_leverage(W, members, d, fits=None):
     return ((T ** 2) / np.maximum((T ** 2).sum(axis=1, keepdims=True), np.finfo(float).tiny)).sum(axis=0)
 
 
+# Two members whose leverages add up to more than this have bent their group's subspace to
+# themselves (bending_members): a pair of tracks that move alike shares the direction it bends.
+PAIR_LEVERAGE = 0.8
+# Fewest members of a group whose bending members are looked for (4 (d + 2) for d = 3).
+BENDING_GROUP = 20
+
+
+def bending_members(W, members, d, max_leverage=MAX_LEVERAGE, most=2):
+    """Indices (into W's columns) of up to `most` of `members` that bent their group's affine
+    d-subspace to themselves: one above max_leverage (subspace_leverage), or two whose
+    leverages add up to more than PAIR_LEVERAGE, then again in the fit without them.
+
+    Two tracks of another motion that move alike (neighbours on an entering box) share the
+    direction they bend, each with about half of it (0.52 and 0.45 in the staying box of
+    enter-leave images 161, whose own tracks carry at most 0.04). Only in a group of
+    BENDING_GROUP members or more: in a smaller one a track at a corner can carry most of a
+    direction (an entering box's 12 tracks: 0.74).
+    """
+    members = np.flatnonzero(members) if members.dtype == bool else np.asarray(members)
+    out = []
+    if members.size < BENDING_GROUP:
+        return np.array(out, np.int64)
+    keep = np.ones(members.size, bool)
+    while len(out) < most:
+        cols = members[keep]
+        h = subspace_leverage(W, cols, d)
+        top = np.argsort(h)[::-1][:2]
+        if h[top[0]] > max_leverage:
+            found = top[:1]
+        elif h[top].sum() > PAIR_LEVERAGE and most - len(out) >= 2:
+            found = top
+        else:
+            break
+        out.extend(int(c) for c in cols[found])
+        keep[np.flatnonzero(keep)[found]] = False
+    return np.array(out, np.int64)
+
+
 def residual_outliers(D, factor):
     """Mask of points whose RMS distance to every subspace exceeds factor x the median such distance."""
     nearest = np.sqrt(D.min(axis=0))
