@@ -1220,9 +1220,9 @@ def test_a_split_that_gains_only_what_two_foreign_tracks_cost_adds_no_object():
     seg._order = 1                                  # settled: bar = order_gain
     raw = seg._window_order(dict(out), N, T, allow_one=True)[3]
     assert raw[1] > 4.0 * seg.order_gain             # the plain gain: strong evidence
-    lone = _robust_drops(out, W)
-    assert seg._window_order(dict(out), N, T, allow_one=True, lone=lone)[3][1] == 0.0
-    assert seg._window_order(dict(out), N, T, allow_one=True, lone=lone)[0] == 1
+    robust = _robust_drops(out, W)
+    assert seg._window_order(dict(out), N, T, allow_one=True, robust=robust)[3][1] == 0.0
+    assert seg._window_order(dict(out), N, T, allow_one=True, robust=robust)[0] == 1
     # A second body's split keeps its gain: no track of it bends a subspace.
     W2, truth = _three_turning_bodies(8)
     two = np.minimum(truth, 1)

@@ -138,9 +138,9 @@ def _fit(factory, params, Xs, sigma, warm=None, tracks=None):
             labels, orders, rigid, checked = _epipolar_outcome(labels, orders, *tracks)
         apart = _split_apartness(orders, Xs[-1]) if orders else {}
         moving = _split_speeds(orders, Xs) if orders else {}
-        lone = _robust_drops(orders, W, d)
+        robust = _robust_drops(orders, W, d)
         return (labels, getattr(seg, 'rank_', None), time.perf_counter() - t0, orders, rigid, checked,
-                apart, moving, lone)
+                apart, moving, robust)
     except (ValueError, ArithmeticError, np.linalg.LinAlgError, RuntimeError) as exc:
         return exc
 
@@ -189,9 +189,10 @@ def _epipolar_outcome(labels, orders, tracks, near=None):
 
 def _robust_drops(orders, W, d=3):
     """{k: the drop in total squared subspace distance from the k-object candidate to the
-    (k + 1)-object one with the members that bent a group's subspace in either (up to 2 per
-    group, subspace.bending_members) left out of both and of both's fits}, for the steps
-    where some member did (complete W only, else {}).
+    (k + 1)-object one with the members that bent a group's subspace in the (k + 1)-object one
+    (up to 2 per group, subspace.bending_members) left out of both and of both's fits}, for
+    the steps where some member did (complete W only, else {}). (Not those of the k-object
+    candidate: a merged group's members bent by the body the split separates are its evidence.)
 
     A few tracks of another motion in a group swing its subspace, so that all its members fit
     it worse, and a split that moves them (or a flat face that takes them in its spare
@@ -202,7 +203,7 @@ def _robust_drops(orders, W, d=3):
         return {}
     counts = sorted(k for k in orders if k != 'noise')
     bent = {}
-    for k in counts:
+    for k in counts[1:]:
         labels = orders[k][0]
         bent[k] = np.zeros(labels.size, bool)
         for j in range(k):
@@ -1143,10 +1144,10 @@ class OnlineSegmenter:
             self.segmenter_errors += 1
             self.last_error = f'{type(outcome).__name__}: {outcome}'
             return False
-        labels, self._rank, self._segment_seconds, orders, rigid, checked, apart, moving, lone = outcome
+        labels, self._rank, self._segment_seconds, orders, rigid, checked, apart, moving, robust = outcome
         if orders and self.n_objects is None:
             n_fit = int(np.unique(labels[labels >= 0]).size)
-            labels = self._consistent_order(labels, orders, ids_sel, T, rigid, apart, moving, lone)
+            labels = self._consistent_order(labels, orders, ids_sel, T, rigid, apart, moving, robust)
             if checked is not None and self._order != n_fit and self._order not in checked:
                 # The order jumped past the candidates the worker checked (rare): check here.
                 X = self.window.trajectories(ids_sel)
@@ -1454,7 +1455,7 @@ class OnlineSegmenter:
             held[np.flatnonzero(in_view)[np.isin(prev, vanishing)]] = True
         return held
 
-    def _window_order(self, orders, N, T, allow_one=False, rigid=None, apart=None, moving=None, lone=None):
+    def _window_order(self, orders, N, T, allow_one=False, rigid=None, apart=None, moving=None, robust=None):
         """(object count this window supports, whether the evidence is strong).
 
         Going from k to k+1 objects must lower the total squared distance to the subspaces by
@@ -1465,7 +1466,7 @@ class OnlineSegmenter:
         which noise dominates in short windows. A split into two halves far apart in the image
         (apart: _split_apartness, at least _APART_GAP) needs _APART_BAR of that gain; one into
         two halves that move apart (moving: _split_speeds, at least _SPEED_SEP) _SPEED_BAR.
-        No gain is more than it is without the few tracks that bent a subspace (lone:
+        No gain is more than it is without the few tracks that bent a subspace (robust:
         _robust_drops).
         """
         # The noise of the best fit, but not below order_noise_floor pixels: splitting a body
@@ -1498,14 +1499,14 @@ class OnlineSegmenter:
                 # over-split go), nor as the batch fit's own count (raw: _fit_count_counts).
                 gain = N * (min(base, _refined_distance(orders[k], k))
                             - min(rss, _refined_distance(orders[k + 1], k + 1))) / unit
-            if lone and k in lone and k not in far_apart:
+            if robust and k in robust and k not in far_apart:
                 # What a track or two of another motion gain is no object's (and less than one
                 # more subspace fitted to noise gains is none). Not for a split into halves far
                 # apart, which tracks riding on a subspace do not make: an entering box's few
                 # tracks along the border carry its strip's directions on a few of them
                 # (enter-leave images 2: its split from the leaving box, 2.1 -> 1.3).
-                robust = lone[k] / unit if lone[k] >= unit else 0.0
-                raw[k], gain = min(raw[k], robust), min(gain, robust)
+                cap = robust[k] / unit if robust[k] >= unit else 0.0
+                raw[k], gain = min(raw[k], cap), min(gain, cap)
             # Three groups have a lower silhouette than two as a rule: the silhouette guards
             # moderate gains only, not a strong one (four times the bar).
             sil_ok = sil >= orders[k][2] - self.order_silhouette_drop or gain >= 4.0 * bar
@@ -1653,7 +1654,7 @@ class OnlineSegmenter:
             or self._fits_since_order < _GRACE_FITS)
 
     def _consistent_order(self, labels, orders, feature_ids, T, rigid=None, apart=None, moving=None,
-                          lone=None):
+                          robust=None):
         """Labels of the object count kept over time (hysteresis on the per-window model order).
 
         A change of the number of objects is adopted when successive fits keep asking for it
@@ -1667,7 +1668,7 @@ class OnlineSegmenter:
         in_view = self._objects_in_view(feature_ids) if self._order is not None else 0
         allow_one = self._order is not None and (self._order == 1 or in_view < self._order)
         k_w, strong, gains, raw, checked = ((n_fit, False, {}, {}, {}) if n_fit <= 1
-                                            else self._window_order(orders, N, T, allow_one, rigid, apart, moving, lone))
+                                            else self._window_order(orders, N, T, allow_one, rigid, apart, moving, robust))
         if self._order is not None and n_fit > k_w and self._fit_count_counts(n_fit, k_w, raw, allow_one):
             k_w = n_fit
         if self._order is not None and k_w < self._order:
