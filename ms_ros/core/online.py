@@ -211,8 +211,7 @@ def _robust_drops(orders, W, d=3):
 
     def total(k, leave_out):
         labels = np.where(leave_out, -1, orders[k][0])
-        cols = np.flatnonzero(labels >= 0)
-        return float(np.sum(subspace.affine_subspace_distances(W, labels, k, d)[labels[cols], cols]))
+        return subspace.total_distance(subspace.affine_subspace_distances(W, labels, k, d), labels)
 
     out = {}
     for k in counts:
@@ -1499,7 +1498,7 @@ class OnlineSegmenter:
                 # over-split go), nor as the batch fit's own count (raw: _fit_count_counts).
                 gain = N * (min(base, _refined_distance(orders[k], k))
                             - min(rss, _refined_distance(orders[k + 1], k + 1))) / unit
-            if robust and k in robust and k not in far_apart:
+            if k in (robust or {}) and k not in far_apart:
                 # What a track or two of another motion gain is no object's (and less than one
                 # more subspace fitted to noise gains is none). Not for a split into halves far
                 # apart, which tracks riding on a subspace do not make: an entering box's few
