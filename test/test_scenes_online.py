@@ -493,3 +493,16 @@ def test_a_hiding_box_keeps_its_shape_when_tracks_born_on_the_occluding_edge_mis
                                 segmenter=lambda **p: _LateFits(3, **p))
     per_object = pose_medians(scores)
     assert per_object[0] <= 1.5, per_object
+
+
+def test_a_leaving_box_is_posed_from_its_last_few_shape_points_before_a_fit_of_one_face(monkeypatch):
+    # Enter-leave feature tracks seed 181, fits 3 frames late: at frame 52 five points of the
+    # leaving box's kept shape are left among its 8 tracks in view. Posed from no fewer than 6,
+    # the window fit of those 8 (one face) took over, jumped 3 deg in two frames and set the
+    # pose filter's rate, at which the box turned on 1.8 deg a frame where it turns 0.6:
+    # median 6.5 deg (measured). From as few as 4 shape points while it has fewer than 20
+    # tracks in view: 1.5 deg.
+    from ms_ros.core import online
+    assert pose_medians(replay_late('enter-leave', 181, 3, poses=True))[2] <= 2.0
+    monkeypatch.setattr(online, '_KEPT_POSE_POINTS', online._POSE_MEMBERS)
+    assert pose_medians(replay_late('enter-leave', 181, 3, poses=True))[2] >= 4.0

@@ -85,6 +85,11 @@ _FIELD_CORE = 3.0
 _FOOTPRINT_SHARE = 0.8
 # Tracks an object needs over a span for its rotation over that span (C-K section 2.2).
 _POSE_MEMBERS = 6
+# Points of a kept shape that pose a frame from the last published rotation (newest_pose's
+# prior) while its object has fewer than _KEPT_FEW_TRACKS tracks in view: 3 fix a rotation,
+# and the pose filter weighs what so few fix poorly by their information.
+_KEPT_POSE_POINTS = 4
+_KEPT_FEW_TRACKS = 20
 
 
 @dataclass
@@ -1957,22 +1962,30 @@ class OnlineSegmenter:
 
         A model kept while its object hides (kept; see _weaker_than) poses from as few as
         _POSE_MEMBERS of its points, a flat set of them too, from the last published rotation,
-        and takes in the object's newer tracks (_extend_model).
+        and takes in the object's newer tracks (_extend_model). From as few as
+        _KEPT_POSE_POINTS while the object has fewer than _KEPT_FEW_TRACKS tracks in view: the
+        last of a box leaving the view, whose window fit (one face of 8 tracks) is worse.
+        (Enter-leave features 181: from 5 points, 1.5 deg over 30 frames; that fit jumped 3 deg
+        in two frames and set the filter's rate, at which the box turned on 1.8 deg a frame
+        where it turns 0.6: 6.5 deg. Not so a box back from behind another: its 73 new tracks
+        fit it better than 5 old points, occlusion 65 2.8 -> 3.1 deg from those.)
         """
         n_obj = int(in_obj.sum())
         kept = kept or model.kept
         prior = None
+        least = max(_POSE_MEMBERS, int(np.ceil(0.5 * model.ids.size)))
         if kept:
             _, published = self.pose_chains.published(obj)
             prior = published[-1] if published.size else None
+            least = _POSE_MEMBERS
+            if prior is not None and n_obj < _KEPT_FEW_TRACKS:
+                least = _KEPT_POSE_POINTS
         try:
             inc = newest_pose(model, check.ids[in_obj], check.u[in_obj], check.v[in_obj], self._pose_camera,
-                              min_points=_POSE_MEMBERS if kept else max(
-                                  _POSE_MEMBERS, int(np.ceil(0.5 * model.ids.size))),
-                              prior=prior)
+                              min_points=least, prior=prior)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
             return None
-        if inc is None or inc[3] < (_POSE_MEMBERS if kept else 0.5 * n_obj) or not np.all(np.isfinite(inc[0])):
+        if inc is None or inc[3] < (least if kept else 0.5 * n_obj) or not np.all(np.isfinite(inc[0])):
             return None
         bound = self.pose_residual_factor * model.residual + model.sigma
         if kept:
