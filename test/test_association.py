@@ -58,3 +58,24 @@ def test_overlap_matrix_is_one_to_one():
     # The object splits in two: the larger part keeps the id, the other is new.
     out = assoc.update(np.arange(10), np.repeat([0, 1], [3, 7]))
     np.testing.assert_array_equal(out, np.repeat([1, 0], [3, 7]))
+
+
+def test_features_born_since_the_last_segmentation_vote_for_the_id_they_were_published_with():
+    # Enter-leave images 185: the last segmentation held 3 tracks of an entering box under id 2,
+    # with 7 of the staying box's; 13 more of the box's were born since and published under id
+    # 2 frame by frame. The next segmentation holds the box's 16 tracks alone, and gives the 7
+    # back to the staying box: 3 remembered are below a fifth of 16.
+    def first():
+        assoc = ObjectAssociator(min_overlap=3, min_overlap_fraction=0.2)
+        assoc.update(np.arange(50), np.repeat([0, 1, 2, 2], [30, 10, 7, 3]))
+        return assoc
+    ids = np.concatenate([np.arange(50), np.arange(100, 113)])
+    labels = np.repeat([0, 1, 0, 2, 2], [30, 10, 7, 3, 13])
+    out = first().update(ids, labels)
+    np.testing.assert_array_equal(out[-16:], np.full(16, 3))      # without them: a new id
+    published = np.concatenate([np.full(50, -1), np.full(13, 2)])
+    out = first().update(ids, labels, published)
+    np.testing.assert_array_equal(out, np.repeat([0, 1, 0, 2], [30, 10, 7, 16]))
+    # A feature's published id does not outvote its own remembered segmentations.
+    out = first().update(np.arange(50), np.repeat([0, 1, 2, 2], [30, 10, 7, 3]), np.full(50, 1))
+    np.testing.assert_array_equal(out, np.repeat([0, 1, 2, 2], [30, 10, 7, 3]))

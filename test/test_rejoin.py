@@ -182,3 +182,29 @@ def test_an_object_that_left_the_view_a_moment_ago_comes_back_without_persistenc
         seg, labels, orders = _order_segmenter(monkeypatch, left=left)
         seg._consistent_order(labels, orders, np.arange(40), 20)
         assert seg.model_order == 1
+
+
+def test_an_object_that_got_its_own_id_back_from_the_associator_is_not_taken_for_a_hidden_one():
+    # Enter-leave features 184, fit lag 1: the entering box merged with the staying one for one
+    # fit and split off the next under its own id, from the associator's memory; that id was
+    # not in the model before the fit, and the box was taken for the leaving one (two switches).
+    old, new, near = np.arange(20), 100 + np.arange(20), 1000 + np.arange(40)
+    ids_sel = np.concatenate([new, near])
+
+    def rejoin(fresh):
+        seg = _window_with(_occlusion_window())
+        seg.associator.update(np.concatenate([old, near]), np.repeat([0, 1], [20, 40]))
+        seg.associator.update(ids_sel, np.repeat([2, 1], [20, 40]))     # the new tracks as object 2 ...
+        seg.associator.update(ids_sel, np.ones(60))                      # ... merged into 1 for a fit
+        here = seg.window.trajectories(new)[-1]
+        seg._footprint = {0: (here.min(axis=0), here.max(axis=0), np.zeros(2), seg._frames - 10)}
+        seg._vanished = {0: seg._frames - 5}
+        fresh_from = seg.associator.next_id
+        fitted = seg.associator.update(ids_sel, np.repeat([0, 1], [20, 40]))
+        assert fitted[:20].tolist() == [2] * 20                          # its own id back from memory
+        out = seg._rejoin_hidden(ids_sel, fitted, {1}, np.zeros(0, np.int64), np.zeros(0, np.int64), 10,
+                                 fresh_from if fresh else None)
+        return out[:20].tolist()
+
+    assert rejoin(fresh=True) == [2] * 20
+    assert rejoin(fresh=False) == [0] * 20                               # as any id not in the model was

@@ -506,3 +506,15 @@ def test_a_leaving_box_is_posed_from_its_last_few_shape_points_before_a_fit_of_o
     assert pose_medians(replay_late('enter-leave', 181, 3, poses=True))[2] <= 2.0
     monkeypatch.setattr(online, '_KEPT_POSE_POINTS', online._POSE_MEMBERS)
     assert pose_medians(replay_late('enter-leave', 181, 3, poses=True))[2] >= 4.0
+
+
+def test_a_leaving_box_is_held_though_an_entering_box_is_born_where_it_was():
+    # Enter-leave feature tracks seed 184, fits 1 frame late: the entering box's new tracks lay
+    # where the leaving box was last seen whole, so its last 7 tracks were not held but fitted,
+    # and the fit's cut for two objects put them apart and the entering and the staying box
+    # together; the entering box split off again and was taken for the leaving one. Measured
+    # 1.22 % wrong and 2.6 switches per 100 frames; with new tracks already published as
+    # another object's not counted as the leaving box's: 0.57 % and none.
+    scores = replay_late('enter-leave', 184, 1)
+    assert scores['id_switches'] == 0, scores['id_switches']
+    assert scores['misclassification'] <= 0.01, scores['misclassification']

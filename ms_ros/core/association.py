@@ -4,7 +4,9 @@ Each new segmentation labels 0..K-1 are matched to the object ids of the
 previous ones by the Hungarian method on the number of feature ids they share.
 Every feature remembers the object ids it had over the last `memory` updates,
 so an object missed by one segmentation (merged, briefly occluded) gets its old
-id back when it returns; unmatched labels get new ids that are never reused.
+id back when it returns; unmatched labels get new ids that are never reused. A
+feature born since the last segmentation votes for the id it was published with
+frame by frame, if the caller passes those.
 """
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -27,8 +29,16 @@ class ObjectAssociator:
         if not hasattr(self, 'next_id'):
             self.next_id = 0
 
-    def update(self, feature_ids, labels):
-        """Stable object id for each feature of a new segmentation (labels < 0 stay -1)."""
+    def update(self, feature_ids, labels, published=None):
+        """Stable object id for each feature of a new segmentation (labels < 0 stay -1).
+
+        published: the object id each feature was last published with between segmentations
+        (-1 none), or None. A feature no segmentation labelled yet (born since the last, and
+        labelled frame by frame) votes for that id: the first tracks of an entering box shown
+        under one id for frames must not hand the box a new one when the segmentation first
+        holds them all (enter-leave images 185: 13 of its 16 tracks were new to the fit, and the
+        3 it had held were too few a share to match).
+        """
         feature_ids = np.asarray(feature_ids, np.int64).ravel()
         labels = np.asarray(labels, np.int64).ravel()
         if feature_ids.shape != labels.shape:
@@ -37,21 +47,31 @@ class ObjectAssociator:
         valid = labels >= 0
         feats = feature_ids[valid]
         new_labels, lab_idx = np.unique(labels[valid], return_inverse=True)
+        mem_feat, mem_obj, mem_age = self._feat, self._obj, self._age
+        if published is not None:
+            published = np.asarray(published, np.int64).ravel()[valid]
+            add = (published >= 0) & ~np.isin(feats, self._feat)
+            if add.any():
+                mem_feat = np.concatenate([mem_feat, feats[add]])
+                mem_obj = np.concatenate([mem_obj, published[add]])
+                mem_age = np.concatenate([mem_age, np.zeros(int(add.sum()), np.int64)])
+                order = np.argsort(mem_feat, kind='stable')
+                mem_feat, mem_obj, mem_age = mem_feat[order], mem_obj[order], mem_age[order]
         mapping = {}
-        if new_labels.size and self._feat.size:
+        if new_labels.size and mem_feat.size:
             # Every remembered (feature, object) pair of a feature labelled now votes for that object.
-            lo = np.searchsorted(self._feat, feats, side='left')
-            hi = np.searchsorted(self._feat, feats, side='right')
+            lo = np.searchsorted(mem_feat, feats, side='left')
+            hi = np.searchsorted(mem_feat, feats, side='right')
             reps = hi - lo
             rows = np.repeat(lab_idx, reps)
             pairs = np.repeat(lo - np.cumsum(reps) + reps, reps) + np.arange(reps.sum())
-            old_ids, old_idx = np.unique(self._obj[pairs], return_inverse=True)
+            old_ids, old_idx = np.unique(mem_obj[pairs], return_inverse=True)
             if old_ids.size:
                 counts = np.zeros((new_labels.size, old_ids.size), np.int64)
                 np.add.at(counts, (rows, old_idx), 1)
                 # Recent memberships outweigh old ones; the count decides whether a match is real.
                 weight = np.zeros(counts.shape)
-                np.add.at(weight, (rows, old_idx), 0.5 ** self._age[pairs])
+                np.add.at(weight, (rows, old_idx), 0.5 ** mem_age[pairs])
                 sizes = np.bincount(lab_idx, minlength=new_labels.size)
                 r_idx, c_idx = linear_sum_assignment(-weight)
                 for r, c in zip(r_idx, c_idx):

@@ -1158,8 +1158,11 @@ class OnlineSegmenter:
                 sigma = self.window.sigma[np.searchsorted(self.window.ids, ids_sel)]
                 labels = epipolar.WindowGeometry(*self._epipolar_tracks(X, sigma)).reassign(labels)
         before = set(self._member_obj.tolist())
-        fitted_obj = self.associator.update(ids_sel, labels)
-        fitted_obj = self._rejoin_hidden(ids_sel, fitted_obj, before, held_ids, held_obj, T)
+        fresh_from = self.associator.next_id
+        # (With the ids published last frame: tracks born since the last fit were shown under them.)
+        fitted_obj = self.associator.update(ids_sel, labels,
+                                            _labels_of(self._last_ids, self._last_labels, ids_sel))
+        fitted_obj = self._rejoin_hidden(ids_sel, fitted_obj, before, held_ids, held_obj, T, fresh_from)
         order = np.argsort(np.concatenate([ids_sel, held_ids]), kind='stable')
         self._member_ids = np.concatenate([ids_sel, held_ids])[order]
         self._member_obj = np.concatenate([fitted_obj, held_obj])[order]
@@ -1203,8 +1206,15 @@ class OnlineSegmenter:
         near = None if self._order is None else {self._order - 1, self._order, self._order + 1}
         return self._epipolar_tracks(X, sigma), near
 
-    def _rejoin_hidden(self, ids_sel, fitted_obj, before, held_ids, held_obj, T):
+    def _rejoin_hidden(self, ids_sel, fitted_obj, before, held_ids, held_obj, T, fresh_from=None):
         """Object ids of a fit, where a new object is a hidden one coming back: it takes its id.
+
+        A new object is one not in the model before the fit (`before`) whose id the associator
+        handed out in this fit (fresh_from: its next_id before the fit; None: any id not in
+        before). One that got back an id of its own from the associator's memory is not new:
+        enter-leave features 184 at fit lag 1, the entering box merged with the staying one for a
+        fit, split off again under its own id, and was taken for the leaving box held on its
+        last 4 tracks (two switches, 1.2 % wrong).
 
         An object hidden down to a few tracks keeps its id on them (_held); its tracks born
         when it comes back form a new object in the fit. The new object is the hidden one
@@ -1224,7 +1234,7 @@ class OnlineSegmenter:
         # (Also one gone from the model in this very fit: its tracks left the fit's span.)
         gone_now = set(int(o) for o in before if o >= 0) - current
         hidden = sorted(set(int(h) for h in held_obj[held_obj >= 0]) | set(self._vanished) | gone_now)
-        new_objs = [o for o in sorted(current) if o not in before]
+        new_objs = [o for o in sorted(current) if o not in before and (fresh_from is None or o >= fresh_from)]
         if not hidden or not new_objs:
             return fitted_obj
         fitted_obj = fitted_obj.copy()
@@ -1452,9 +1462,16 @@ class OnlineSegmenter:
         # (few is at least 2 _MIN_MEMBERS: the objects below it include those below _MIN_MEMBERS.)
         once_whole = [o for o, n in enumerate(counts)
                       if 0 < n < few and self._object_peak.get(o, 0) >= 2 * _MIN_MEMBERS]
-        new_uv = self.window.X[-1][np.flatnonzero(in_view)[prev < 0]] if once_whole else None
+        new_cols = np.flatnonzero(in_view)[prev < 0]
+        new_uv = self.window.X[-1][new_cols] if once_whole else None
+        # (A new track already published as another object's is that object's: enter-leave
+        # features 184, the entering box's new tracks where the leaving box was last seen whole
+        # kept the leaving box's last 7 tracks in the fit, and its cut for two objects put
+        # them apart and the entering and the staying box together: two switches.)
+        shown = _labels_of(self._last_ids, self._last_labels, win_ids[new_cols]) if once_whole else None
         vanishing = [o for o in once_whole
-                     if counts[o] < _MIN_MEMBERS or np.count_nonzero(self._in_footprint(new_uv, o)) < _MIN_MEMBERS]
+                     if counts[o] < _MIN_MEMBERS or np.count_nonzero(
+                         self._in_footprint(new_uv, o) & np.isin(shown, (-1, o))) < _MIN_MEMBERS]
         if vanishing:
             held[np.flatnonzero(in_view)[np.isin(prev, vanishing)]] = True
         return held
