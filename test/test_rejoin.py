@@ -187,7 +187,7 @@ def test_an_object_that_left_the_view_a_moment_ago_comes_back_without_persistenc
 def test_an_object_that_got_its_own_id_back_from_the_associator_is_not_taken_for_a_hidden_one():
     # Enter-leave features 184, fit lag 1: the entering box merged with the staying one for one
     # fit and split off the next under its own id, from the associator's memory; that id was
-    # not in the model before the fit, and the box was taken for the leaving one (two switches).
+    # not in the model before the fit, and the box was taken for the leaving one.
     old, new, near = np.arange(20), 100 + np.arange(20), 1000 + np.arange(40)
     ids_sel = np.concatenate([new, near])
 

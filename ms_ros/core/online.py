@@ -1214,7 +1214,7 @@ class OnlineSegmenter:
         before). One that got back an id of its own from the associator's memory is not new:
         enter-leave features 184 at fit lag 1, the entering box merged with the staying one for a
         fit, split off again under its own id, and was taken for the leaving box held on its
-        last 4 tracks (two switches, 1.2 % wrong).
+        last 4 tracks, whose id it kept to the end. (That merge itself _held now avoids.)
 
         An object hidden down to a few tracks keeps its id on them (_held); its tracks born
         when it comes back form a new object in the fit. The new object is the hidden one
