@@ -1464,14 +1464,21 @@ class OnlineSegmenter:
                       if 0 < n < few and self._object_peak.get(o, 0) >= 2 * _MIN_MEMBERS]
         new_cols = np.flatnonzero(in_view)[prev < 0]
         new_uv = self.window.X[-1][new_cols] if once_whole else None
-        # (A new track already published as another object's is that object's: enter-leave
-        # features 184, the entering box's new tracks where the leaving box was last seen whole
-        # kept the leaving box's last 7 tracks in the fit, and its cut for two objects put
-        # them apart and the entering and the staying box together: two switches.)
+        # (Of an object that lost most of its tracks, a new track already published as another
+        # object's is that object's: enter-leave features 184, the entering box's new tracks
+        # where the leaving box was last seen whole kept the leaving box's last 7 tracks in the
+        # fit, and its cut for two objects put them apart and the entering and the staying box
+        # together: two switches. Not so of one near its most tracks, a young one, whose new
+        # tracks the frames' labelling may have given to a neighbour: enter-leave images 2.)
         shown = _labels_of(self._last_ids, self._last_labels, win_ids[new_cols]) if once_whole else None
-        vanishing = [o for o in once_whole
-                     if counts[o] < _MIN_MEMBERS or np.count_nonzero(
-                         self._in_footprint(new_uv, o) & np.isin(shown, (-1, o))) < _MIN_MEMBERS]
+
+        def new_tracks_of(o):
+            mine = self._in_footprint(new_uv, o)
+            if counts[o] < 0.5 * self._object_peak[o]:
+                mine &= np.isin(shown, (-1, o))
+            return np.count_nonzero(mine)
+
+        vanishing = [o for o in once_whole if counts[o] < _MIN_MEMBERS or new_tracks_of(o) < _MIN_MEMBERS]
         if vanishing:
             held[np.flatnonzero(in_view)[np.isin(prev, vanishing)]] = True
         return held
