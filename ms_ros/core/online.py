@@ -1462,15 +1462,18 @@ class OnlineSegmenter:
         # (few is at least 2 _MIN_MEMBERS: the objects below it include those below _MIN_MEMBERS.)
         once_whole = [o for o, n in enumerate(counts)
                       if 0 < n < few and self._object_peak.get(o, 0) >= 2 * _MIN_MEMBERS]
-        new_cols = np.flatnonzero(in_view)[prev < 0]
-        new_uv = self.window.X[-1][new_cols] if once_whole else None
+        if not once_whole:
+            return held
+        view_cols = np.flatnonzero(in_view)
+        new_cols = view_cols[prev < 0]
+        new_uv = self.window.X[-1][new_cols]
         # (Of an object that lost most of its tracks, a new track already published as another
         # object's is that object's: enter-leave features 184, the entering box's new tracks
         # where the leaving box was last seen whole kept the leaving box's last 7 tracks in the
         # fit, and its cut for two objects put them apart and the entering and the staying box
         # together: two switches. Not so of one near its most tracks, a young one, whose new
         # tracks the frames' labelling may have given to a neighbour: enter-leave images 2.)
-        shown = _labels_of(self._last_ids, self._last_labels, win_ids[new_cols]) if once_whole else None
+        shown = _labels_of(self._last_ids, self._last_labels, win_ids[new_cols])
 
         def new_tracks_of(o):
             mine = self._in_footprint(new_uv, o)
@@ -1479,8 +1482,7 @@ class OnlineSegmenter:
             return np.count_nonzero(mine)
 
         vanishing = [o for o in once_whole if counts[o] < _MIN_MEMBERS or new_tracks_of(o) < _MIN_MEMBERS]
-        if vanishing:
-            held[np.flatnonzero(in_view)[np.isin(prev, vanishing)]] = True
+        held[view_cols[np.isin(prev, vanishing)]] = True
         return held
 
     def _window_order(self, orders, N, T, allow_one=False, rigid=None, apart=None, moving=None, robust=None):
@@ -1997,13 +1999,12 @@ class OnlineSegmenter:
         n_obj = int(in_obj.sum())
         kept = kept or model.kept
         prior = None
-        least = max(_POSE_MEMBERS, int(np.ceil(0.5 * model.ids.size)))
         if kept:
             _, published = self.pose_chains.published(obj)
             prior = published[-1] if published.size else None
-            least = _POSE_MEMBERS
-            if prior is not None and n_obj < _KEPT_FEW_TRACKS:
-                least = _KEPT_POSE_POINTS
+            least = _KEPT_POSE_POINTS if prior is not None and n_obj < _KEPT_FEW_TRACKS else _POSE_MEMBERS
+        else:
+            least = max(_POSE_MEMBERS, int(np.ceil(0.5 * model.ids.size)))
         try:
             inc = newest_pose(model, check.ids[in_obj], check.u[in_obj], check.v[in_obj], self._pose_camera,
                               min_points=least, prior=prior)
