@@ -1228,3 +1228,33 @@ def test_a_split_that_gains_only_what_two_foreign_tracks_cost_adds_no_object():
     two = np.minimum(truth, 1)
     orders = {2: (two,), 3: (truth,)}
     assert _robust_drops(orders, W2) == {}
+
+
+def test_a_split_that_one_gross_track_carries_adds_no_object():
+    # One slowly turning box (the near box of occlusion images 193) and one track of another
+    # motion among its tracks (the hidden far box's last). Cut off with 12 of the box's tracks,
+    # the track fits their group's subspace 20 times better; that group is too small for its
+    # bending members to be looked for, and the split gains what the track cost. It carries
+    # most of the drop (_carrying_members): without it the split gains nothing.
+    from ms_ros.core.online import _group_residuals, _robust_drops
+    rng = np.random.default_rng(3)
+    T, n = 19, 200
+    R = Rotation.from_rotvec(np.outer(np.linspace(0, 1, T), [0.1, 0.3, 0.05])).as_matrix()
+    points = rng.uniform(-60, 60, (3, n))
+    t = np.arange(T)[:, None]
+    box = np.einsum('fij,jp->fpi', R[:, :2], points) + ([300.0, 240.0] + np.array([2.0, 0.3]) * t)[:, None]
+    foreign = (np.array([250.0, 200.0]) + 8.0 * np.c_[np.sin(t / 3.0), np.cos(t / 4.0)])[:, None]
+    X = np.concatenate([box, foreign], axis=1) + rng.normal(scale=0.1, size=(T, n + 1, 2))
+    W = np.concatenate([X[..., 0], X[..., 1]], axis=0)
+    N = n + 1
+    one = np.zeros(N, np.int64)
+    split = np.r_[np.ones(12), np.zeros(n - 12), 1].astype(np.int64)
+    out = {}
+    for k, lab in {1: one, 2: split}.items():
+        out[k] = (lab, _mean_subspace_distance(W, lab, k), {1: 0.0, 2: 0.9}[k], _group_residuals(W, lab, k), None)
+    seg = OnlineSegmenter()
+    seg._order = 1
+    assert seg._window_order(dict(out), N, T, allow_one=True)[3][1] > 4.0 * seg.order_gain
+    robust = _robust_drops(out, W)
+    assert 1 in robust and robust[1] < 0.05 * (N * (out[1][1] - out[2][1]))
+    assert seg._window_order(dict(out), N, T, allow_one=True, robust=robust)[0] == 1

@@ -4,6 +4,7 @@ import pytest
 import threadpoolctl
 
 from ms_ros.core.metrics import misclassification
+from ms_ros.core import online
 from ms_ros.core.online import OnlineSegmenter
 from ms_ros.core.replay_scoring import ReplayFrame, score_replay
 from ms_ros.synth.frames import feature_frames, klt_frames
@@ -157,7 +158,6 @@ def test_under_perspective_a_short_window_adds_no_object_in_the_grace(monkeypatc
     # from frame 13 they split a box (gain 3.6 against the bar of 3; no epipolar power over 8
     # frames) while the first model's count still followed each window: 7.4 % wrong and 6.7
     # switches per 100 frames (measured). Under perspective a window under 12 frames is voted on.
-    from ms_ros.core import online
     scores = replay_late('perspective-closeup', 117, 2, camera_model='perspective')
     assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.02, scores['misclassification']
     monkeypatch.setattr(online, '_GRACE_PERSPECTIVE_SPAN', 0)
@@ -228,7 +228,6 @@ def test_a_leaving_box_posed_from_its_shape_turns_as_smoothly_as_it_did_in_view(
     # (acceleration level 3e-4 rad/frame^2): measured median 1.5 deg, 3.1 with the fixed
     # 0.01 it had before (2.96 and 5.4 before the kept shape carried the metric of the fits
     # before it, metric_fusion).
-    from ms_ros.core import online
     def leaving_median():
         scores, _ = replay('enter-leave', 17, frames=90, size=(640, 480), poses=True)
         per_object = pose_medians(scores)
@@ -266,7 +265,6 @@ def test_objects_apart_are_not_merged_on_a_short_common_history(monkeypatch):
     scores, _ = replay_images('enter-leave', 2, tracker=UNRETIRED_TRACKS)
     # Their tracks lie far apart in the image, which alone keeps them apart now (_APART_GAP).
     assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.02, scores['misclassification']
-    from ms_ros.core import online
     monkeypatch.setattr(online, '_APART_GAP', np.inf)
     scores, _ = replay_images('enter-leave', 2, tracker=UNRETIRED_TRACKS)
     assert scores['id_switches'] >= 1 and scores['misclassification'] >= 0.03
@@ -297,15 +295,23 @@ def test_a_split_of_the_box_still_in_view_is_not_taken_for_the_one_that_left(mon
     # 19's), where the staying box splits: with it, it does not (0.35 %, no switch).
     scores, _ = replay_images('enter-leave', 20, tracker=UNRETIRED_TRACKS)
     assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.015, scores['misclassification']
-    # With the rejoin of an object gone in this very fit (_rejoin_hidden) even the forced
-    # return below makes no switch; without the rejoin, _returning alone keeps the split from
-    # passing as the leaving box back.
+    # The split's gain was carried by a track or two (_carrying_members, session 34): without
+    # the rejoin of an object gone in this very fit (_rejoin_hidden) and with every object
+    # taken for one coming back, no switch either.
     monkeypatch.setattr(OnlineSegmenter, '_rejoin_hidden', lambda self, ids_sel, fitted_obj, *a: fitted_obj)
-    scores, _ = replay_images('enter-leave', 20, tracker=UNRETIRED_TRACKS)
-    assert scores['id_switches'] == 0
     monkeypatch.setattr(OnlineSegmenter, '_returning', lambda self, feature_ids, labels: True)
     scores, _ = replay_images('enter-leave', 20, tracker=UNRETIRED_TRACKS)
+    assert scores['id_switches'] == 0
+    # Where the box does split (those tracks kept in the gain), _returning alone keeps the split
+    # from passing as the leaving box back.
+    monkeypatch.setattr(online, '_carrying_members', lambda W, coarse, *a: np.zeros(coarse.size, bool))
+    scores, _ = replay_images('enter-leave', 20, tracker=UNRETIRED_TRACKS)
     assert scores['id_switches'] >= 1
+    monkeypatch.undo()
+    monkeypatch.setattr(OnlineSegmenter, '_rejoin_hidden', lambda self, ids_sel, fitted_obj, *a: fitted_obj)
+    monkeypatch.setattr(online, '_carrying_members', lambda W, coarse, *a: np.zeros(coarse.size, bool))
+    scores, _ = replay_images('enter-leave', 20, tracker=UNRETIRED_TRACKS)
+    assert scores['id_switches'] == 0
 
 
 def test_a_leaving_box_does_not_take_the_jumps_of_fits_weaker_than_its_kept_shape(monkeypatch):
@@ -319,7 +325,6 @@ def test_a_leaving_box_does_not_take_the_jumps_of_fits_weaker_than_its_kept_shap
     # median 3.3 deg with the filter, 23 without it, the jump check alike), and later fits of
     # fewer tracks that show more depth replace it (_STRONGER_DEPTH); both held here, so that
     # the jump check still meets the weaker fits it is for.
-    from ms_ros.core import online
     monkeypatch.setattr(online, '_FOREIGN_SHARE', np.inf)
     monkeypatch.setattr(online, '_STRONGER_DEPTH', np.inf)
 
@@ -391,7 +396,6 @@ def test_an_entering_and_a_leaving_box_that_drift_alike_are_two_objects(monkeypa
     # against the bar of 3 (and over some of them was taken for model mismatch): one object
     # for 30 frames, 9.4 % wrong and a switch (measured). Their halves lie 50-70 neighbour
     # spacings apart in the image, which no split of one body does: 0.9 %, no switch.
-    from ms_ros.core import online
     scores = replay_late('enter-leave', 104, 3)
     assert scores['id_switches'] == 0, scores['id_switches']
     assert scores['misclassification'] <= 0.02, scores['misclassification']
@@ -406,7 +410,6 @@ def test_a_cached_shape_whose_tracks_went_to_another_object_is_dropped(monkeypat
     # seemed to be hiding (a fifth of its tracks gone): that shape posed it for 75 frames,
     # 6-10 deg off (median 14.5 deg, measured). A shape a tenth of whose tracks in view another
     # object holds is dropped.
-    from ms_ros.core import online
     assert pose_medians(replay_late('transparent', 123, 3, poses=True))[0] <= 3.0
     monkeypatch.setattr(online, '_FOREIGN_SHARE', np.inf)
     assert pose_medians(replay_late('transparent', 123, 3, poses=True))[0] >= 8.0
@@ -418,7 +421,6 @@ def test_a_leaving_box_takes_a_fit_of_fewer_tracks_that_show_more_depth(monkeypa
     # and fits of its 33 and 31 tracks over 45 and 48 frames (18.3e3 and 24.1e3, ratios 0.8
     # and 0.9) were refused for their fewer tracks: the box turned on with that shape's error,
     # median 9.0 deg (measured). A fit that shows 1.25 times the depth is taken: 1.6 deg.
-    from ms_ros.core import online
     assert pose_medians(replay_late('enter-leave', 121, 3, poses=True))[2] <= 3.0
     monkeypatch.setattr(online, '_STRONGER_DEPTH', np.inf)
     assert pose_medians(replay_late('enter-leave', 121, 3, poses=True))[2] >= 6.0
@@ -429,7 +431,6 @@ def test_a_third_object_is_judged_on_refined_labels_when_its_cut_fits_worse(monk
     # to a box for 35 frames, as the 3-object cuts of the windows at frames 20 and 26 fitted
     # worse than 2 objects did (negative gains), which broke the vote each time; refined, both
     # gain 4-6 against the bar of 3 (measured): 6.2 % wrong -> 4.4 %.
-    from ms_ros.core import online
     assert replay_late('moving-camera', 132, 3)['misclassification'] <= 0.05
     monkeypatch.setattr(online, '_refined_distance', lambda candidate, k: np.inf)
     assert replay_late('moving-camera', 132, 3)['misclassification'] >= 0.055
@@ -495,6 +496,20 @@ def test_a_hiding_box_keeps_its_shape_when_tracks_born_on_the_occluding_edge_mis
     assert per_object[0] <= 1.5, per_object
 
 
+def test_the_near_box_is_not_split_on_the_cost_of_the_hidden_box_s_last_track():
+    # Occlusion images seed 193, fits 3 frames late: the far box hidden behind the near one,
+    # one of its last tracks lay among the near box's 208 in the window of frame 72. Cut off
+    # with 12 of them it fitted their group, and the near box split in three on a gain of 38
+    # (bar 3), 56 % of it that one track's: 4.59 % wrong, 2.7 switches per 100 frames
+    # (measured). With the one or two tracks that carry most of a split's gain left out of it
+    # (_carrying_members): 1.81 %, none.
+    scene = build_scene('occlusion', seed=193)
+    scores, _ = _segment_frames(scene, klt_frames(scene, 90), False, lambda k: (k + 1) * 33_333_333,
+                                segmenter=lambda **p: _LateFits(3, **p))
+    assert scores['id_switches'] == 0, scores['id_switches']
+    assert scores['misclassification'] <= 0.025, scores['misclassification']
+
+
 def test_a_leaving_box_is_posed_from_its_last_few_shape_points_before_a_fit_of_one_face(monkeypatch):
     # Enter-leave feature tracks seed 181, fits 3 frames late: at frame 52 five points of the
     # leaving box's kept shape are left among its 8 tracks in view. Posed from no fewer than 6,
@@ -502,7 +517,6 @@ def test_a_leaving_box_is_posed_from_its_last_few_shape_points_before_a_fit_of_o
     # pose filter's rate, at which the box turned on 1.8 deg a frame where it turns 0.6:
     # median 6.5 deg (measured). From as few as 4 shape points while it has fewer than 20
     # tracks in view: 1.5 deg.
-    from ms_ros.core import online
     assert pose_medians(replay_late('enter-leave', 181, 3, poses=True))[2] <= 2.0
     monkeypatch.setattr(online, '_KEPT_POSE_POINTS', online._POSE_MEMBERS)
     assert pose_medians(replay_late('enter-leave', 181, 3, poses=True))[2] >= 4.0

@@ -198,6 +198,7 @@ def _robust_drops(orders, W, d=3):
     (up to 2 per group, subspace.bending_members) left out of both and of both's fits}, for
     the steps where some member did (complete W only, else {}). (Not those of the k-object
     candidate: a merged group's members bent by the body the split separates are its evidence.)
+    Left out too: the one or two tracks that carry most of the step's drop (_carrying_members).
 
     A few tracks of another motion in a group swing its subspace, so that all its members fit
     it worse, and a split that moves them (or a flat face that takes them in its spare
@@ -220,8 +221,40 @@ def _robust_drops(orders, W, d=3):
 
     out = {}
     for k in counts:
-        if k + 1 in orders and bent[k + 1].any():
-            out[k] = total(k, bent[k + 1]) - total(k + 1, bent[k + 1])
+        if k + 1 not in orders:
+            continue
+        leave_out = bent[k + 1] | _carrying_members(W, orders[k][0], orders[k + 1][0], k, d)
+        if leave_out.any():
+            out[k] = total(k, leave_out) - total(k + 1, leave_out)
+    return out
+
+
+# Share of a step's drop that its one or two most gaining tracks may carry before they are
+# left out of the step's robust drop (_carrying_members).
+_CARRY_SHARE = 0.5
+
+
+def _carrying_members(W, coarse, fine, k, d=3, most=2):
+    """Mask of the `most` tracks that gain most from the k-object labelling `coarse` to the
+    (k + 1)-object `fine`, when together they carry more than _CARRY_SHARE of its drop in total
+    squared subspace distance (else none).
+
+    A gross track (a hidden box's last one, dragged along an occluding edge) costs hundreds of
+    px^2 in any group of the body it lies among, and a few members of that body cut off with it
+    fit it exactly (a group of 13: too few for bending_members, which needs BENDING_GROUP): in
+    occlusion images 193 the near box alone split in three on a gain of 38 (bar 3), one track
+    carrying 56 % of it. A split of another body spreads its drop over all that body's tracks."""
+    out = np.zeros(coarse.size, bool)
+    Dc = subspace.affine_subspace_distances(W, coarse, k, d)
+    Df = subspace.affine_subspace_distances(W, fine, k + 1, d)
+    both = np.flatnonzero((coarse >= 0) & (fine >= 0))
+    drop = Dc[coarse[both], both] - Df[fine[both], both]
+    total = float(drop.sum())
+    if not np.isfinite(total) or total <= 0:
+        return out
+    top = np.argsort(drop)[::-1][:most]
+    if drop[top].sum() > _CARRY_SHARE * total:
+        out[both[top]] = True
     return out
 
 
