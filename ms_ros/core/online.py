@@ -138,12 +138,12 @@ def _fit(factory, params, Xs, sigma, warm=None, tracks=None):
         with subspace.shared_fits(W):
             labels = _refined(W, labels, int(labels.max()) + 1 if labels.size else 0, d)
             orders = _order_candidates(seg, W, sigma, d, warm_k=_warm_objects(warm))
-        rigid, checked = {}, None
-        if tracks is not None:
-            labels, orders, rigid, checked = _epipolar_outcome(labels, orders, *tracks)
-        apart = _split_apartness(orders, Xs[-1]) if orders else {}
-        moving = _split_speeds(orders, Xs) if orders else {}
-        robust = _robust_drops(orders, W, d)
+            rigid, checked = {}, None
+            if tracks is not None:
+                labels, orders, rigid, checked = _epipolar_outcome(labels, orders, *tracks)
+            apart = _split_apartness(orders, Xs[-1]) if orders else {}
+            moving = _split_speeds(orders, Xs) if orders else {}
+            robust = _robust_drops(orders, W, d)      # (its groups' fits mostly made above)
         return (labels, getattr(seg, 'rank_', None), time.perf_counter() - t0, orders, rigid, checked,
                 apart, moving, robust)
     except (ValueError, ArithmeticError, np.linalg.LinAlgError, RuntimeError) as exc:
