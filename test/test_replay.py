@@ -69,6 +69,15 @@ def test_score_replay_counts_errors_switches_and_pose_errors():
     assert score_replay(frames)['pose_error_deg']['n'] == 0
 
 
+
+def test_an_object_that_lost_its_label_for_a_frame_makes_no_switch_until_it_gets_another():
+    # A leaving box's last two points: unassigned in frame 1 while another object's points carry
+    # a spare label (3), back on their own label in frame 2, then on a new one in frame 3.
+    truth = np.array([0, 0, 0, 0, 1, 1])
+    preds = [[4, 4, 4, 4, 9, 9], [4, 4, 4, 3, -1, -1], [4, 4, 4, 3, 9, 9], [4, 4, 4, 4, 6, 6]]
+    s = score_replay([ReplayFrame(k, np.array(p), truth) for k, p in enumerate(preds)])
+    assert s['id_switches'] == 1
+
 def _track(R_true, R_est, stamps):
     truth = np.zeros(6, np.int64)
     return [ReplayFrame(int(s), np.full(6, 4), truth, {4: Re}, Rt[None])

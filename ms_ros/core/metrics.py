@@ -6,7 +6,10 @@ from scipy.optimize import linear_sum_assignment
 def best_label_mapping(predicted, truth):
     """dict predicted label -> truth label maximising agreement (Hungarian method).
 
-    Labels < 0 in predicted (outliers) are never mapped.
+    Labels < 0 in predicted (outliers) are never mapped, nor a pair that shares no point: a
+    true object none of whose points carry a label left over by the others (all unassigned,
+    or taken by other objects' labels) is matched with none, rather than with a label it
+    never had (which score_replay would count as an id switch).
     """
     predicted = np.asarray(predicted).ravel()
     truth = np.asarray(truth).ravel()
@@ -19,7 +22,7 @@ def best_label_mapping(predicted, truth):
     counts = np.zeros((pred_ids.size, true_ids.size), dtype=np.int64)
     np.add.at(counts, (pi, ti), 1)
     rows, cols = linear_sum_assignment(-counts)
-    return {int(pred_ids[r]): int(true_ids[c]) for r, c in zip(rows, cols)}
+    return {int(pred_ids[r]): int(true_ids[c]) for r, c in zip(rows, cols) if counts[r, c] > 0}
 
 
 def misclassification(predicted, truth):
