@@ -1230,6 +1230,27 @@ def test_a_split_that_gains_only_what_two_foreign_tracks_cost_adds_no_object():
     assert _robust_drops(orders, W2) == {}
 
 
+def test_three_foreign_tracks_that_share_the_direction_they_bend_are_found():
+    # A hidden box's last three tracks among a slowly turning box's 120 (occlusion features
+    # 199): moving alike, they share one direction of the group's subspace by thirds (each
+    # under the pair rule's reach), and stand out from the box's own tracks.
+    from ms_ros.core import subspace
+    rng = np.random.default_rng(5)
+    T, n = 16, 120
+    R = Rotation.from_rotvec(np.outer(np.linspace(0, 1, T), [0.02, 0.05, 0.01])).as_matrix()
+    t = np.arange(T)[:, None]
+    box = np.einsum('fij,jp->fpi', R[:, :2], rng.uniform(-60, 60, (3, n))) + ([300.0, 240.0] + [2.0, 0.3] * t)[:, None]
+    hidden = ([250.0, 200.0] + 6.0 * np.c_[np.sin(t / 3.0), np.cos(t / 4.0)])[:, None] + rng.uniform(-5, 5, (1, 3, 2))
+    X = np.concatenate([box, hidden], axis=1) + rng.normal(scale=0.3, size=(T, n + 3, 2))
+    W = np.concatenate([X[..., 0], X[..., 1]], axis=0)
+    members = np.ones(n + 3, bool)
+    h = subspace.subspace_leverage(W, np.flatnonzero(members), 3)
+    top = np.sort(h)[::-1]
+    assert top[:2].sum() < subspace.PAIR_LEVERAGE < top[:3].sum(), top[:4]
+    assert sorted(subspace.bending_members(W, members, 3, most=3).tolist()) == [n, n + 1, n + 2]
+    assert subspace.bending_members(W, members, 3, most=2).size == 0     # the pair rule alone
+
+
 def test_a_split_that_one_gross_track_carries_adds_no_object():
     # One slowly turning box (the near box of occlusion images 193) and one track of another
     # motion among its tracks (the hidden far box's last). Cut off with 12 of the box's tracks,

@@ -510,6 +510,18 @@ def test_the_near_box_is_not_split_on_the_cost_of_the_hidden_box_s_last_track():
     assert scores['misclassification'] <= 0.025, scores['misclassification']
 
 
+def test_the_near_box_is_not_split_on_what_the_hidden_box_s_last_three_tracks_bent():
+    # Occlusion feature tracks seed 199, fits 3 frames late: the far box's last three tracks,
+    # among the near box's 122 in the window of frame 75, bent the near box's group of the
+    # poor 2-object cut; the 3-object cut that put them with 29 of its tracks gained 14.6 over
+    # it (bar 3), and the near box split for the last 13 frames: 5.28 % wrong, 2.7 switches per
+    # 100 (measured). Judged without the members that bent either cut (three sharing a
+    # direction found too, subspace.bending_members): 1.39 %, none.
+    scores = replay_late('occlusion', 199, 3)
+    assert scores['id_switches'] == 0, scores['id_switches']
+    assert scores['misclassification'] <= 0.025, scores['misclassification']
+
+
 def test_a_leaving_box_is_posed_from_its_last_few_shape_points_before_a_fit_of_one_face(monkeypatch):
     # Enter-leave feature tracks seed 181, fits 3 frames late: at frame 52 five points of the
     # leaving box's kept shape are left among its 8 tracks in view. Posed from no fewer than 6,

@@ -194,11 +194,18 @@ def _epipolar_outcome(labels, orders, tracks, near=None):
 
 def _robust_drops(orders, W, d=3):
     """{k: the drop in total squared subspace distance from the k-object candidate to the
-    (k + 1)-object one with the members that bent a group's subspace in the (k + 1)-object one
-    (up to 2 per group, subspace.bending_members) left out of both and of both's fits}, for
-    the steps where some member did (complete W only, else {}). (Not those of the k-object
-    candidate: a merged group's members bent by the body the split separates are its evidence.)
-    Left out too: the one or two tracks that carry most of the step's drop (_carrying_members).
+    (k + 1)-object one with the members that bent a group's subspace in either (up to 3 per
+    group, subspace.bending_members) left out of both and of both's fits}, for the steps where
+    some member did (complete W only, else {}). Left out too: the one or two tracks that carry
+    most of the step's drop (_carrying_members).
+
+    Those of the k-object candidate too (session 34): in occlusion 199 a hidden box's last
+    three tracks bent the near box's group in a poor 2-object cut, and the 3-object cut that
+    put them with 29 of the near box's tracks gained 14.6 (bar 3) over it; judged without them,
+    nothing (5.28 % with 2 switches -> 1.39 %). Three bending tracks are no object (one needs
+    2 _MIN_MEMBERS), whose own tracks would carry its gain. The cost: an entering box's first
+    tracks that bent the merged group slow its first split (enter-leave 197, first model two
+    objects for 6 frames: 0.27 -> 1.83 %).
 
     A few tracks of another motion in a group swing its subspace, so that all its members fit
     it worse, and a split that moves them (or a flat face that takes them in its spare
@@ -209,11 +216,11 @@ def _robust_drops(orders, W, d=3):
         return {}
     counts = sorted(k for k in orders if k != 'noise')
     bent = {}
-    for k in counts[1:]:
+    for k in counts:
         labels = orders[k][0]
         bent[k] = np.zeros(labels.size, bool)
         for j in range(k):
-            bent[k][subspace.bending_members(W, labels == j, d)] = True
+            bent[k][subspace.bending_members(W, labels == j, d, most=3)] = True
 
     def total(k, leave_out):
         labels = np.where(leave_out, -1, orders[k][0])
@@ -223,7 +230,7 @@ def _robust_drops(orders, W, d=3):
     for k in counts:
         if k + 1 not in orders:
             continue
-        leave_out = bent[k + 1] | _carrying_members(W, orders[k][0], orders[k + 1][0], k, d)
+        leave_out = bent[k] | bent[k + 1] | _carrying_members(W, orders[k][0], orders[k + 1][0], k, d)
         if leave_out.any():
             out[k] = total(k, leave_out) - total(k + 1, leave_out)
     return out

@@ -190,6 +190,9 @@ def subspace_leverage(W, members, d, fits=None):
 PAIR_LEVERAGE = 0.8
 # Fewest members of a group whose bending members are looked for (4 (d + 2) for d = 3).
 BENDING_GROUP = 20
+# Three members bent it when their leverages add up to PAIR_LEVERAGE and the least of them
+# carries this many times a member's mean share (d / n) (bending_members).
+TRIPLE_CONTRAST = 4.0
 
 
 def bending_members(W, members, d, max_leverage=MAX_LEVERAGE, most=2):
@@ -199,9 +202,13 @@ def bending_members(W, members, d, max_leverage=MAX_LEVERAGE, most=2):
 
     Two tracks of another motion that move alike (neighbours on an entering box) share the
     direction they bend, each with about half of it (0.52 and 0.45 in the staying box of
-    enter-leave images 161, whose own tracks carry at most 0.04). Only in a group of
-    BENDING_GROUP members or more: in a smaller one a track at a corner can carry most of a
-    direction (an entering box's 12 tracks: 0.74).
+    enter-leave images 161, whose own tracks carry at most 0.04). Three share it by thirds
+    (a hidden box's last three among the near box's 122 in occlusion 199: 0.33, 0.32 and 0.30,
+    the next 0.07), so three whose leverages add up to PAIR_LEVERAGE count when the least of
+    them stands out, at TRIPLE_CONTRAST times the mean share (in a small group every member
+    of a slow body's piece may carry 0.3). Only in a group of BENDING_GROUP members or more: in
+    a smaller one a track at a corner can carry most of a direction (an entering box's 12
+    tracks: 0.74).
     """
     members = np.flatnonzero(members) if members.dtype == bool else np.asarray(members)
     out = []
@@ -211,10 +218,13 @@ def bending_members(W, members, d, max_leverage=MAX_LEVERAGE, most=2):
     while len(out) < most:
         cols = members[keep]
         h = subspace_leverage(W, cols, d)
-        top = np.argsort(h)[::-1][:2]
+        top = np.argsort(h)[::-1][:3]
         if h[top[0]] > max_leverage:
             found = top[:1]
-        elif h[top].sum() > PAIR_LEVERAGE and most - len(out) >= 2:
+        elif h[top[:2]].sum() > PAIR_LEVERAGE and most - len(out) >= 2:
+            found = top[:2]
+        elif (top.size == 3 and h[top].sum() > PAIR_LEVERAGE and most - len(out) >= 3
+              and h[top[2]] > TRIPLE_CONTRAST * d / cols.size):
             found = top
         else:
             break
