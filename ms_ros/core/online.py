@@ -202,8 +202,8 @@ def _robust_drops(orders, W, d=3):
     Those of the k-object candidate too (session 34): in occlusion 199 a hidden box's last
     three tracks bent the near box's group in a poor 2-object cut, and the 3-object cut that
     put them with 29 of the near box's tracks gained 14.6 (bar 3) over it; judged without them,
-    nothing (5.28 % with 2 switches -> 1.39 %). Three bending tracks are no object (one needs
-    2 _MIN_MEMBERS), whose own tracks would carry its gain. The cost: an entering box's first
+    nothing (5.28 % with 2 switches -> 1.39 %). An object has 2 _MIN_MEMBERS tracks at least,
+    so that its own tracks carry its gain without three of them. The cost: an entering box's first
     tracks that bent the merged group slow its first split (enter-leave 197, first model two
     objects for 6 frames: 0.27 -> 1.83 %).
 

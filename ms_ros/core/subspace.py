@@ -198,7 +198,8 @@ TRIPLE_CONTRAST = 4.0
 def bending_members(W, members, d, max_leverage=MAX_LEVERAGE, most=2):
     """Indices (into W's columns) of up to `most` of `members` that bent their group's affine
     d-subspace to themselves: one above max_leverage (subspace_leverage), or two whose
-    leverages add up to more than PAIR_LEVERAGE, then again in the fit without them.
+    leverages add up to more than PAIR_LEVERAGE, or three that do and stand out
+    (TRIPLE_CONTRAST), then again in the fit without them.
 
     Two tracks of another motion that move alike (neighbours on an entering box) share the
     direction they bend, each with about half of it (0.52 and 0.45 in the staying box of
