@@ -371,6 +371,13 @@ def replay_late(name, seed, lag, poses=False, frames=90, **params):
                            segmenter=lambda **p: _LateFits(lag, **p), **params)[0]
 
 
+def replay_images_late(name, seed, lag, poses=False, frames=90):
+    """Scores of a scene's image pipeline (rendered, KLT-tracked) through _LateFits(lag)."""
+    scene = build_scene(name, seed=seed)
+    return _segment_frames(scene, klt_frames(scene, frames), poses, lambda k: (k + 1) * 33_333_333,
+                           segmenter=lambda **p: _LateFits(lag, **p))[0]
+
+
 def pose_medians(scores):
     """{true object: median pose error, deg} of score_replay's scores."""
     return {o['true']: o['median'] for o in scores['pose_error_deg']['per_object']}
@@ -489,9 +496,7 @@ def test_a_hiding_box_keeps_its_shape_when_tracks_born_on_the_occluding_edge_mis
     # bound of 0.21: the shape was dropped, and fits of the one face left in view turned the
     # box 10 deg off over 20 frames (median 5.6 deg, measured). Half the points of the fit
     # the shape came from now pose the frame on their own (0.2 deg).
-    scene = build_scene('occlusion', seed=101)
-    scores, _ = _segment_frames(scene, klt_frames(scene, 90), True, lambda k: (k + 1) * 33_333_333,
-                                segmenter=lambda **p: _LateFits(3, **p))
+    scores = replay_images_late('occlusion', 101, 3, poses=True)
     per_object = pose_medians(scores)
     assert per_object[0] <= 1.5, per_object
 
@@ -503,9 +508,7 @@ def test_the_near_box_is_not_split_on_the_cost_of_the_hidden_box_s_last_track():
     # (bar 3), 56 % of it that one track's: 4.59 % wrong, 2.7 switches per 100 frames
     # (measured). With the one or two tracks that carry most of a split's gain left out of it
     # (_carrying_members): 1.81 %, none.
-    scene = build_scene('occlusion', seed=193)
-    scores, _ = _segment_frames(scene, klt_frames(scene, 90), False, lambda k: (k + 1) * 33_333_333,
-                                segmenter=lambda **p: _LateFits(3, **p))
+    scores = replay_images_late('occlusion', 193, 3)
     assert scores['id_switches'] == 0, scores['id_switches']
     assert scores['misclassification'] <= 0.025, scores['misclassification']
 
