@@ -3,7 +3,7 @@ data-side measure of how well a window fixes depth (pose_tracking.depth_informat
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ms_ros.core.history_fit import affine_shape, history_motion
+from ms_ros.core.history_fit import affine_shape, history_motion, plane_history_motion
 from ms_ros.core.pose_tracking import depth_information
 from ms_ros.core.replay_scoring import relative_rotation_error_deg as relative_error_deg
 from ms_ros.core.shape_motion import metric_upgrade, recover_shape_and_motion
@@ -64,6 +64,63 @@ def test_a_mislabelled_track_is_left_out_of_the_history_fit():
     assert np.isnan(fit.shape[:, 0]).all()
     assert np.isfinite(fit.shape[:, 1:]).all()
     assert fit.residual < 0.55
+
+
+def turning_plane(seed, F=90, P=120, noise=0.5):
+    """A plane under orthography turning 0.01 rad a frame about a random axis, rocking 0.08 rad
+    (transparent's plane); its tracks live 20-45 frames, 12 of them over the last 30."""
+    rng = np.random.default_rng(seed)
+    S = np.vstack([rng.uniform(-1, 1, (2, P)) * np.array([[140.0], [100.0]]), np.zeros((1, P))])
+    t = np.arange(F)
+    w, a = (v / np.linalg.norm(v) for v in rng.normal(size=(2, 3)))
+    turn = np.outer(0.01 * t, w) + np.outer(0.08 * np.sin(2 * np.pi * t / 100 + rng.uniform(0, 6)), a)
+    R = (Rotation.from_rotvec(turn).as_matrix()
+         @ Rotation.from_rotvec(0.3 * rng.uniform(-1, 1, 3)).as_matrix())
+    X = np.einsum('fij,jp->fpi', R[:, :2], S) + np.array([320.0, 240.0]) + rng.normal(0, noise, (F, P, 2))
+    start = rng.integers(-30, F - 10, P)
+    end = start + rng.integers(20, 45, P)
+    start[:12], end[:12] = np.minimum(start[:12], F - 30), F
+    X[(t[:, None] < start[None]) | (t[:, None] >= end[None])] = np.nan
+    return X, R
+
+
+def plane_fits(X, sigma=0.5):
+    """(window fit of the tracks over the last 30 frames, plane_history_motion of every track
+    seen over 10 frames from them, the kept columns)."""
+    last = np.isfinite(X[-30:]).all(axis=(0, 2))
+    window = recover_shape_and_motion(X[-30:, last], 'orthographic', sigma=sigma)
+    kept = np.isfinite(X).all(axis=2).sum(axis=0) >= 10
+    base = last[kept]
+    complete = np.isfinite(X[:, kept][:, base]).all(axis=(1, 2))
+    history = plane_history_motion(X[:, kept], affine_shape(X[complete][:, kept][:, base], rank=2),
+                                   base, sigma=sigma)
+    return window, history, kept
+
+
+def test_the_history_fixes_a_planes_turn_better_than_its_window():
+    window_err, history_err = [], []
+    for seed in range(8):
+        X, R = turning_plane(seed)
+        window, (fit, rows), _ = plane_fits(X)
+        assert window.degenerate == fit.degenerate == 'planar'
+        assert rows.size == 90 and fit.residual < 0.55      # every frame; the noise, 0.5 px
+        window_err.append(relative_error_deg(window.rotations[0], window.rotations[-1], R[60], R[89]))
+        history_err.append(relative_error_deg(fit.rotations[60], fit.rotations[89], R[60], R[89]))
+    # Measured: window 0.4-24.4 deg (median 5.5), history 0.3-9.6 (median 0.5; seed 7's plane
+    # turns about the optical axis and barely tilts).
+    assert np.median(history_err) < 1.0 and np.median(window_err) > 3.0
+    assert np.mean(history_err) < 0.5 * np.mean(window_err)
+
+
+def test_a_foreign_track_is_left_out_of_the_planes_history_fit():
+    X, R = turning_plane(3)
+    # Track 0 (seen to the end) jumped onto another body's feature at frame 70.
+    X[70:, 0] += [9.0, -8.0]
+    _, (fit, rows), kept = plane_fits(X)
+    assert kept[0] and np.isnan(fit.shape[:, 0]).all()
+    assert np.isfinite(fit.shape[:, 1:]).all() and fit.residual < 0.55
+    # Measured: 0.43 deg over the last 30 frames, as without the jump.
+    assert relative_error_deg(fit.rotations[60], fit.rotations[89], R[60], R[89]) < 1.0
 
 
 def test_depth_information_grows_with_the_turn_and_is_read_off_the_tracks():

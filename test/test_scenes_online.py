@@ -422,6 +422,17 @@ def test_a_cached_shape_whose_tracks_went_to_another_object_is_dropped(monkeypat
     assert pose_medians(replay_late('transparent', 123, 3, poses=True))[0] >= 8.0
 
 
+def test_the_transparent_plane_is_posed_over_the_pose_history_with_the_tracks_it_had(monkeypatch):
+    # Transparent images seed 203, fits 3 frames late: the plane turns little out of its own
+    # plane, and its window fits (even over 40-70 frames, of the tracks alive now) landed at
+    # different members of the family of shapes its constraints leave open, 4-17 deg off over
+    # 30 frames (median 5.5 deg, measured). Its KLT tracks live 20-40 frames; over the 90
+    # frames of the pose history, with every track it had there, its shape is fixed (0.3 deg).
+    assert pose_medians(replay_images_late('transparent', 203, 3, poses=True))[0] <= 1.5
+    monkeypatch.setattr(OnlineSegmenter, '_plane_over_history', lambda self, *a: None)
+    assert pose_medians(replay_images_late('transparent', 203, 3, poses=True))[0] >= 4.0
+
+
 def test_a_leaving_box_takes_a_fit_of_fewer_tracks_that_show_more_depth(monkeypatch):
     # Enter-leave feature tracks seed 121, fits 3 frames late: the leaving box was kept with the
     # shape of a 42-frame fit of 43 tracks (depth information 12.9e3, its true depth ratio 0.5),

@@ -22,7 +22,9 @@ constraints.
 import numpy as np
 
 from ms_ros.core.pose_tracking import OUTLIER_FACTOR
-from ms_ros.core.shape_motion import _MIRROR, ObjectMotion, _rotations_from_rows, metric_upgrade, svd_by_gram
+from ms_ros.core.shape_motion import (_MIRROR, ObjectMotion, _complete_planar_rows, _continuous_mirrors,
+                                     _nearest_rotation, _rotations_from_rows, metric_upgrade,
+                                     planar_metric_upgrade, svd_by_gram)
 from ms_ros.core.trajectories import measurement_matrix
 
 # Points of the shape a history frame needs in view for its projection rows.
@@ -32,7 +34,9 @@ ROUNDS = 3
 
 
 def _frame_rows(X, seen, S, min_points):
-    """(rows M (F, 2, 3), offsets c (F, 2), usable (F,)): x_fp ~ M_f S_p + c_f over the points seen."""
+    """(rows M (F, 2, d), offsets c (F, 2), usable (F,), information (F,)): x_fp ~ M_f S_p + c_f
+    over the points seen, for a shape S (d, P) of d = 3 (a body) or 2 (a plane's own axes)."""
+    d = S.shape[0]
     F = X.shape[0]
     w = seen.astype(float)                                           # (F, P)
     n = w.sum(axis=1)
@@ -43,12 +47,12 @@ def _frame_rows(X, seen, S, min_points):
     xbar = x0.sum(axis=1) / nz                                       # (F, 2)
     Sc = S.T[None] - Sbar[:, None]                                   # (F, P, 3)
     wSc = np.swapaxes(w[..., None] * Sc, 1, 2)                       # (F, 3, P)
-    G = wSc @ Sc                                                     # (F, 3, 3)
-    B = np.swapaxes(wSc @ (x0 - xbar[:, None]), 1, 2)                # (F, 2, 3)
+    G = wSc @ Sc                                                     # (F, d, d)
+    B = np.swapaxes(wSc @ (x0 - xbar[:, None]), 1, 2)                # (F, 2, d)
     tr = np.trace(G, axis1=1, axis2=2)
     # A flat set of points leaves a frame's rows undetermined off its plane (section 8).
-    ok &= np.linalg.det(G) > 1e-6 * np.maximum(tr, 1e-300) ** 3
-    M = np.zeros((F, 2, 3))
+    ok &= np.linalg.det(G) > 1e-6 * np.maximum(tr, 1e-300) ** d
+    M = np.zeros((F, 2, d))
     if ok.any():
         M[ok] = np.linalg.solve(G[ok], np.swapaxes(B[ok], 1, 2)).swapaxes(1, 2)
     c = xbar - np.einsum('fki,fi->fk', M, Sbar)
@@ -61,9 +65,9 @@ def _frame_rows(X, seen, S, min_points):
 def _points(X, seen, M, c, S_old):
     """Each point's least-squares position from the rows of the frames it is seen in (S_old where too few)."""
     w = seen.astype(float)
-    F = M.shape[0]
-    G = (w.T @ (np.swapaxes(M, 1, 2) @ M).reshape(F, 9)).reshape(-1, 3, 3)   # (P, 3, 3)
-    b = (np.where(seen[..., None], X - c[:, None], 0.0) @ M).sum(axis=0)      # (P, 3)
+    F, _, d = M.shape
+    G = (w.T @ (np.swapaxes(M, 1, 2) @ M).reshape(F, d * d)).reshape(-1, d, d)   # (P, d, d)
+    b = (np.where(seen[..., None], X - c[:, None], 0.0) @ M).sum(axis=0)          # (P, d)
     ev = np.linalg.eigvalsh(G)
     ok = ev[:, 0] > 1e-9 * np.maximum(ev[:, -1], 1e-300)
     S = S_old.copy()
@@ -146,13 +150,92 @@ def history_motion(X, S_affine, camera='weak-perspective', min_points=MIN_POINTS
                         scales=scales, residual=residual), idx
 
 
-def affine_shape(X):
-    """(3, P) shape up to an affine map of complete trajectories X (F, P, 2): eqs. 5-6 without the upgrade."""
+def plane_history_motion(X, S_plane, base, min_points=MIN_POINTS, rounds=ROUNDS, sigma=0.1,
+                         outliers=True):
+    """(ObjectMotion over the usable frames, their indices into X) or None: history_motion for a
+    plane (section 8) under an orthographic camera.
+
+    A window sees a plane that turns little out of its own plane fix its metric shape only to
+    within a family (planar_metric_upgrade), and successive windows land at different members
+    of it (transparent images: windows of a plane's clean tracks 4-17 deg off over 30 frames).
+    The shape is the body's, the same in every frame: over every frame of the pose history,
+    with the tracks it had there (most of the plane's tracks through KLT live 20-40 frames),
+    the constraints fix it (0.2-0.6 deg off on the same frames). X (F, P, 2): the points' image
+    positions, NaN where not seen, oldest first; the newest frame must see min_points of them.
+    S_plane (2, base.sum()): the in-plane shape up to an affine map of the points `base` (P,)
+    (a window's factorization, affine_shape with rank 2); the other points get theirs from the
+    first round's rows. Per round: each frame's 2 x 2 rows, one planar upgrade over them all,
+    each point again over every frame it is seen in. Then each frame's rotation from its
+    in-plane block (_complete_planar_rows) with its tilt sign chosen by smooth motion
+    (_continuous_mirrors), in the gauge R = I at the oldest usable frame and the depth mirror
+    of recover_shape_and_motion. outliers: as history_motion's. Written by hand for the same
+    reason as history_motion.
+    """
+    X = np.asarray(X, float)
+    seen = np.isfinite(X).all(axis=2)
+    base = np.asarray(base, bool)
+    P = X.shape[1]
+    if not seen[-1].sum() >= min_points:
+        return None
+    S = np.zeros((2, P))
+    S[:, base] = S_plane
+    placed = base.copy()
+    for _ in range(rounds):
+        use = seen & placed[None]
+        M, c, ok, _ = _frame_rows(X, use, S, min_points)
+        if not ok[-1] or ok.sum() < 3:
+            return None
+        B = planar_metric_upgrade(np.concatenate([M[ok, 0], M[ok, 1]], axis=0))
+        if np.linalg.matrix_rank(B) < 2:
+            return None
+        S, M = np.linalg.solve(B, S), M @ B
+        # Every point seen in a usable frame (its 2 x 2 rows are invertible there).
+        placed = placed | (seen & ok[:, None]).any(axis=0)
+        S = _points(X, seen & ok[:, None], M, c, S)
+    use = seen & placed[None]
+    S = S - S[:, placed].mean(axis=1, keepdims=True)
+    M, c, ok, _ = _frame_rows(X, use, S, min_points)
+    if not ok[-1] or ok.sum() < 3:
+        return None
+    idx = np.flatnonzero(ok)
+    i, j, _ = _complete_planar_rows(M[ok])
+    R = _continuous_mirrors(_nearest_rotation(np.stack([i, j, np.cross(i, j)], axis=1)))
+    # The plane's own axes (z = 0) in the gauge of the oldest usable frame.
+    S3 = R[0] @ np.vstack([S, np.zeros(P)])
+    R = R @ R[0].T
+    if np.sum(S3[2, placed] ** 3) < 0:                               # the depth mirror
+        R, S3 = _MIRROR @ R @ _MIRROR, _MIRROR @ S3
+    proj = np.einsum('fij,jp->fpi', R[:, :2], S3) + c[idx, None, :]
+    err = np.where(use[idx, :, None], proj - X[idx], 0.0)
+    residual = float(np.sqrt(np.sum(err ** 2) / max(2 * use[idx].sum(), 1)))
+    if outliers:
+        n_seen = use[idx].sum(axis=0)
+        point_rms = np.sqrt(np.sum(err ** 2, axis=(0, 2)) / np.maximum(2 * n_seen, 1))
+        bad = (n_seen > 0) & (point_rms > max(OUTLIER_FACTOR * np.median(point_rms[n_seen > 0]), 3.0 * sigma))
+        if bad.any() and (~bad & base).sum() >= min_points:
+            keep = ~bad[base]
+            again = plane_history_motion(X[:, ~bad], S_plane[:, keep], base[~bad], min_points, rounds,
+                                         sigma, outliers=False)
+            if again is None:
+                return None
+            shape = np.full((3, P), np.nan)
+            shape[:, ~bad] = again[0].shape
+            again[0].shape = shape
+            return again
+    S3[:, ~placed] = np.nan
+    translations = np.column_stack([c[idx], np.ones(idx.size)])
+    return ObjectMotion(rotations=R, translations=translations, shape=S3, rank=2, degenerate='planar',
+                        scales=np.ones(idx.size), residual=residual), idx
+
+
+def affine_shape(X, rank=3):
+    """(rank, P) shape up to an affine map of complete trajectories X (F, P, 2): eqs. 5-6 without
+    the upgrade (rank 2: a plane's, in its own axes)."""
     X = np.asarray(X, float)
     C = X - X.mean(axis=1, keepdims=True)                            # registered, eq. 12
     Wr = measurement_matrix(C)
-    # The three leading pairs from the smaller Gram matrix (svd_by_gram): S = Sigma^1/2 V^T
+    # The leading pairs from the smaller Gram matrix (svd_by_gram): S = Sigma^1/2 V^T
     # = Sigma^-1/2 U^T W*.
-    s, U = svd_by_gram(Wr, top=3)
-    s = np.where(s[:3] > 0, s[:3], 1.0)
-    return (U[:, :3].T @ Wr) / np.sqrt(s)[:, None]
+    s, U = svd_by_gram(Wr, top=rank)
+    s = np.where(s[:rank] > 0, s[:rank], 1.0)
+    return (U[:, :rank].T @ Wr) / np.sqrt(s)[:, None]

@@ -25,7 +25,7 @@ from ms_ros.core import epipolar, ksubspaces, metric_fusion, subspace
 from ms_ros.core.anchored_adjustment import adjust_kept_frames
 from ms_ros.core.association import ObjectAssociator
 from ms_ros.core.fit_process import FitProcess
-from ms_ros.core.history_fit import affine_shape, history_motion
+from ms_ros.core.history_fit import affine_shape, history_motion, plane_history_motion
 from ms_ros.core.reacquisition import LostTrackMemory
 from ms_ros.core.pose_tracking import (CAMERA_MODELS, SIGMA_FLOOR, RotationChains, acceleration_level,
                                       depth_information, frame_projection, model_information,
@@ -651,6 +651,15 @@ _FOREIGN_SHARE = 0.1
 _FOREIGN_MIN = 3
 
 
+def _in_plane_aspect(shape):
+    """Ratio of the second to the first singular value of a plane's centred shape (3, P), NaN columns left out."""
+    S = shape[:, np.isfinite(shape).all(axis=0)]
+    if S.shape[1] < 3:
+        return 0.0
+    s = np.linalg.svd(S - S.mean(axis=1, keepdims=True), compute_uv=False)
+    return float(s[1] / s[0]) if s[0] > 0 else 0.0
+
+
 def _foreign_share(model, ids, labels, obj):
     """Share of the cached shape's tracks in view (ids, labels: the newest frame's) that another
     object holds; 0 with fewer than _FOREIGN_MIN of them."""
@@ -724,6 +733,15 @@ _GRACE_PERSPECTIVE_SPAN = 12
 # A fit over the pose history (_over_history) replaces the window's unless it reprojects worse
 # than this many times the window fit's rms error (plus SIGMA_FLOOR).
 _HISTORY_RESIDUAL = 1.5
+# A track a plane had over this many frames of the pose history enters its fit there
+# (_plane_over_history): fewer frames add little to the shape and much to its rows' noise.
+_PLANE_TRACK_FRAMES = 10
+# ... and only a plane whose window shape is wider than this fraction of its length (the ratio
+# of its in-plane singular values): a strip may be a thin body whose window cannot see its
+# thickness, better fitted over its longest span (_long_window). Planar-linear images: the rod
+# 0.09-0.12 (its history fits 2.1 -> 5.1 deg on seed 156), the plane 0.54-0.86; transparent's
+# plane 0.17-0.81, median 0.57-0.64.
+_PLANE_MIN_ASPECT = 0.3
 
 
 def _labels_of(sorted_ids, labels, feature_ids):
@@ -944,6 +962,7 @@ class OnlineSegmenter:
         self._plane_held = {}          # object id -> (plane fits set aside in a row, stamps held)
         self._jump_held = {}           # object id -> window fits set aside in a row (_jumps)
         self._view_counts = {}         # object id -> its features in view, the last F frames
+        self._track_objects = {}       # feature id -> the object it was last labelled with
         self.associator = ObjectAssociator(min_overlap=min_overlap, memory=id_memory)
         self.segmenter_errors = 0
         self.last_error = None
@@ -983,6 +1002,7 @@ class OnlineSegmenter:
             self._pose_models.clear()
             self._long_general.clear()
             self._view_counts.clear()
+            self._track_objects.clear()
             self._plane_held.clear()
             self._jump_held.clear()
 
@@ -1058,6 +1078,7 @@ class OnlineSegmenter:
         order = np.argsort(check.ids, kind='stable')
         self._last_ids, self._last_labels = check.ids[order], labels[order]
         self._reacquired.record(check.ids, check.u, check.v, labels)
+        self._remember_track_objects(check.ids, labels)
         object_ids = np.unique(labels[labels >= 0])
         rotations, translations = self._poses(X, run, cols, labels, object_ids, bases, check, light=behind)
         stats = {
@@ -2265,6 +2286,55 @@ class OnlineSegmenter:
                 return None
         return R_w, t, motion, hist.stamps[-long_span:], obj_ids[keep], sigma
 
+    def _remember_track_objects(self, ids, labels):
+        """Each labelled feature's object, kept while the pose history holds its track (a
+        plane's fit over the history takes in the tracks it had there: _plane_over_history)."""
+        if self._pose_window is None or not self.compute_poses:
+            return
+        labelled = labels >= 0
+        self._track_objects.update(zip(ids[labelled].tolist(), labels[labelled].tolist()))
+        held = self._pose_window.ids
+        if len(self._track_objects) > 2 * held.size + 64:
+            gone = set(self._track_objects) - set(held.tolist())
+            for i in gone:
+                del self._track_objects[i]
+
+    def _plane_over_history(self, obj, member_ids, span, motion, sigma):
+        """A plane's window fit `motion` of its tracks member_ids over the last `span` frames,
+        redone over every frame of the pose history with every track it had there that is
+        seen over _PLANE_TRACK_FRAMES of them (history_fit.plane_history_motion; orthographic
+        only: under weak perspective each frame's scale frees its constraint):
+        (R_w, translations, motion, stamps, ids) or None if the history is no longer than the
+        span, the window's shape is a strip (_PLANE_MIN_ASPECT) or the fit over the history
+        reprojects worse (_HISTORY_RESIDUAL)."""
+        hist = self._pose_window
+        if hist is None or hist.fill <= span or _in_plane_aspect(motion.shape) < _PLANE_MIN_ASPECT:
+            return None
+        past = np.array([i for i, o in self._track_objects.items() if o == obj], np.int64)
+        ids = np.union1d(member_ids, past)
+        X = hist.trajectories(ids)
+        seen = np.isfinite(X).all(axis=2)
+        base = np.isin(ids, member_ids)
+        keep = base | (seen.sum(axis=0) >= _PLANE_TRACK_FRAMES)
+        ids, X, seen, base = ids[keep], X[:, keep], seen[:, keep], base[keep]
+        complete = seen[:, base].all(axis=1)
+        if complete.sum() < 3 or not complete[-1]:
+            return None
+        try:
+            over = plane_history_motion(X, affine_shape(X[complete][:, base], rank=2), base,
+                                        sigma=float(np.median(sigma)))
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+            return None
+        if over is None:
+            return None
+        fit, rows = over
+        if rows.size <= span or not fit.residual <= _HISTORY_RESIDUAL * motion.residual + SIGMA_FLOOR:
+            return None
+        t = published_translations(fit)
+        if not (np.all(np.isfinite(fit.rotations)) and np.all(np.isfinite(t))):
+            return None
+        return fit.rotations, t, fit, hist.stamps[rows], ids
+
     def _over_history(self, member_ids, span, motion, sigma):
         """The general fit `motion` of an object's tracks member_ids over the last `span` frames,
         redone over every frame of the pose history where enough of them are seen
@@ -2360,7 +2430,7 @@ class OnlineSegmenter:
             self._pose_models.pop(int(obj), None)
             runs = np.sort(cur_run[in_obj])[::-1]
             need = max(_POSE_MEMBERS, int(np.ceil(0.5 * runs.size)))
-            R_w = motion = member_ids = None
+            R_w = motion = member_ids = plane_over = None
             sigma = SIGMA_FLOOR
             if runs.size >= need and runs[need - 1] >= min_span:
                 span = int(runs[need - 1])
@@ -2379,14 +2449,23 @@ class OnlineSegmenter:
                     except (ValueError, ArithmeticError, np.linalg.LinAlgError):
                         R_w = None
                     win_stamps = stamps[-span:]
-                    # (A plane's longer span only under an orthographic camera: over it a
-                    # weak-perspective camera's scale changes more than one linear trend.)
-                    if motion is not None and (motion.degenerate == 'general' or (
+                    # A plane under an orthographic camera is fitted over the pose history with
+                    # every track it had there, its longest span the fallback. (A plane's longer
+                    # span only under an orthographic camera: over it a weak-perspective
+                    # camera's scale changes more than one linear trend.)
+                    plane = (R_w is not None and motion is not None and motion.degenerate == 'planar'
+                             and self._pose_camera == 'orthographic')
+                    if plane:
+                        plane_over = self._plane_over_history(int(obj), member_ids, span, motion, sigma)
+                    if plane_over is None and motion is not None and (motion.degenerate == 'general' or (
                             motion.degenerate == 'planar' and self._pose_camera == 'orthographic')):
                         longer = self._long_window(check.ids[in_obj], need, span, motion.degenerate, R_w,
                                                    obj=int(obj))
                 self._long_general.discard(int(obj))
-                if longer is not None:
+                if plane_over is not None:
+                    R_w, win_t, motion, win_stamps, member_ids = plane_over
+                    translations[k] = win_t[-1]
+                elif longer is not None:
                     R_w, win_t, motion, win_stamps, member_ids, sigma = longer
                     translations[k] = win_t[-1]
                     if motion.degenerate == 'general':
