@@ -433,6 +433,16 @@ def test_the_transparent_plane_is_posed_over_the_pose_history_with_the_tracks_it
     assert pose_medians(replay_images_late('transparent', 203, 3, poses=True))[0] >= 4.0
 
 
+def test_a_box_seen_mostly_through_one_face_is_not_taken_for_a_plane_with_a_foreign_track():
+    # Three-bodies images seed 208, fits 3 frames late: from frame 55 one box showed one face
+    # and its depth lay mostly in one track on the next; without that track its 30-frame
+    # windows were rank 2, and they were posed as a plane with a foreign track
+    # (_plane_without_foreign_tracks), at 0.10 px where the rigid fit of all its tracks
+    # reprojects at 0.03: 11-20 deg off for 25 frames, median 17.8 deg (measured). The plane
+    # stands only when it reprojects better than the rigid fit.
+    assert pose_medians(replay_images_late('three-bodies', 208, 3, poses=True))[2] <= 1.5
+
+
 def test_a_leaving_box_takes_a_fit_of_fewer_tracks_that_show_more_depth(monkeypatch):
     # Enter-leave feature tracks seed 121, fits 3 frames late: the leaving box was kept with the
     # shape of a 42-frame fit of 43 tracks (depth information 12.9e3, its true depth ratio 0.5),

@@ -734,8 +734,8 @@ _GRACE_PERSPECTIVE_SPAN = 12
 # than this many times the window fit's rms error (plus SIGMA_FLOOR).
 _HISTORY_RESIDUAL = 1.5
 # A track a plane had over this many frames of the pose history enters its fit there
-# (_plane_over_history): fewer frames add little to the shape and much to its rows' noise.
-_PLANE_TRACK_FRAMES = 10
+# (_history_tracks): fewer frames add little to the shape and much to its rows' noise.
+_PAST_TRACK_FRAMES = 10
 # ... and only a plane whose window shape is wider than this fraction of its length (the ratio
 # of its in-plane singular values): a strip may be a thin body whose window cannot see its
 # thickness, better fitted over its longest span (_long_window). Planar-linear images: the rod
@@ -2299,10 +2299,23 @@ class OnlineSegmenter:
             for i in gone:
                 del self._track_objects[i]
 
+    def _history_tracks(self, obj, member_ids):
+        """(ids, X (F, P, 2), seen (F, P), base (P,)) over the pose history: the window fit's
+        tracks member_ids (base) and every other track last labelled obj that the history
+        holds over _PAST_TRACK_FRAMES frames or more (gone since, or too young for the fit)."""
+        past = np.array([i for i, o in self._track_objects.items() if o == obj], np.int64)
+        # The members first, in their order (the fit's shape columns stay theirs).
+        ids = np.concatenate([member_ids, np.setdiff1d(past, member_ids)])
+        X = self._pose_window.trajectories(ids)
+        seen = np.isfinite(X).all(axis=2)
+        base = np.arange(ids.size) < member_ids.size
+        keep = base | (seen.sum(axis=0) >= _PAST_TRACK_FRAMES)
+        return ids[keep], X[:, keep], seen[:, keep], base[keep]
+
     def _plane_over_history(self, obj, member_ids, span, motion, sigma):
         """A plane's window fit `motion` of its tracks member_ids over the last `span` frames,
-        redone over every frame of the pose history with every track it had there that is
-        seen over _PLANE_TRACK_FRAMES of them (history_fit.plane_history_motion; orthographic
+        redone over every frame of the pose history with every track it had there
+        (_history_tracks; history_fit.plane_history_motion; orthographic
         only: under weak perspective each frame's scale frees its constraint):
         (R_w, translations, motion, stamps, ids) or None if the history is no longer than the
         span, the window's shape is a strip (_PLANE_MIN_ASPECT) or the fit over the history
@@ -2310,13 +2323,7 @@ class OnlineSegmenter:
         hist = self._pose_window
         if hist is None or hist.fill <= span or _in_plane_aspect(motion.shape) < _PLANE_MIN_ASPECT:
             return None
-        past = np.array([i for i, o in self._track_objects.items() if o == obj], np.int64)
-        ids = np.union1d(member_ids, past)
-        X = hist.trajectories(ids)
-        seen = np.isfinite(X).all(axis=2)
-        base = np.isin(ids, member_ids)
-        keep = base | (seen.sum(axis=0) >= _PLANE_TRACK_FRAMES)
-        ids, X, seen, base = ids[keep], X[:, keep], seen[:, keep], base[keep]
+        ids, X, seen, base = self._history_tracks(obj, member_ids)
         complete = seen[:, base].all(axis=1)
         if complete.sum() < 3 or not complete[-1]:
             return None
@@ -2339,7 +2346,10 @@ class OnlineSegmenter:
         """The general fit `motion` of an object's tracks member_ids over the last `span` frames,
         redone over every frame of the pose history where enough of them are seen
         (history_fit.history_motion): (R_w, translations, motion, stamps) or None if the
-        history is no longer than the span or the fit over it reprojects worse."""
+        history is no longer than the span or the fit over it reprojects worse. (With the
+        other tracks it had there too, as a plane's fit takes them: 133 -> 133 of 144 feature
+        runs at fit lag 3, entering boxes of enter-leave 125 and 130 mended, 208's and
+        occlusion 4's far box lost; not kept.)"""
         hist = self._pose_window
         if hist is None or hist.fill <= span:
             return None

@@ -151,10 +151,16 @@ def window_motion(X_obj, camera='weak-perspective', sigma=1.0, return_motion=Fal
     # One registration and rank test serves both camera models (the rank does not depend on it).
     reg = _register(X, sigma)
     plane = _plane_without_foreign_tracks(X, reg, sigma)
+    motion = _solve(reg, camera)
     if plane is not None:
-        motion = _with_rejected_columns(_solve(plane[0], camera), plane[1])
-    else:
-        motion = _solve(reg, camera)
+        # Foreign tracks on a plane do not move with it: the rigid rank-3 fit of them all
+        # reprojects worse than the plane without them. Tracks that do are the body's own
+        # other face (a box seen mostly through one face, its depth carried by a few tracks
+        # on the next: three-bodies images 208, 30 x 78 tracks, general 0.03 px, that plane
+        # 0.10, posed 11-20 deg off for 25 frames).
+        flat = _with_rejected_columns(_solve(plane[0], camera), plane[1])
+        if not motion.residual <= flat.residual:
+            motion = flat
     if motion.degenerate == 'general':
         motion = _refit_without_outliers(X, motion, camera, sigma)
     n_complete = int(np.isfinite(X).all(axis=(0, 2)).sum())
