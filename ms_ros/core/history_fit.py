@@ -42,11 +42,11 @@ def _frame_rows(X, seen, S, min_points):
     n = w.sum(axis=1)
     ok = n >= min_points
     nz = np.maximum(n, 1.0)[:, None]
-    Sbar = (w @ S.T) / nz                                            # (F, 3) centroid of the points seen
+    Sbar = (w @ S.T) / nz                                            # (F, d) centroid of the points seen
     x0 = np.where(seen[..., None], X, 0.0)
     xbar = x0.sum(axis=1) / nz                                       # (F, 2)
-    Sc = S.T[None] - Sbar[:, None]                                   # (F, P, 3)
-    wSc = np.swapaxes(w[..., None] * Sc, 1, 2)                       # (F, 3, P)
+    Sc = S.T[None] - Sbar[:, None]                                   # (F, P, d)
+    wSc = np.swapaxes(w[..., None] * Sc, 1, 2)                       # (F, d, P)
     G = wSc @ Sc                                                     # (F, d, d)
     B = np.swapaxes(wSc @ (x0 - xbar[:, None]), 1, 2)                # (F, 2, d)
     tr = np.trace(G, axis1=1, axis2=2)
