@@ -76,6 +76,18 @@ def _points(X, seen, M, c, S_old):
     return S
 
 
+def _misfit(proj, X, seen, sigma):
+    """(rms reprojection error over the points seen, the points (P,) that reproject worse than
+    OUTLIER_FACTOR times the median and 3 sigma pixels): such a point is taken for a
+    mislabelled feature, as pose_tracking does for a window's fit. proj, X: (F, P, 2)."""
+    err = np.where(seen[..., None], proj - X, 0.0)
+    residual = float(np.sqrt(np.sum(err ** 2) / max(2 * seen.sum(), 1)))
+    n_seen = seen.sum(axis=0)
+    point_rms = np.sqrt(np.sum(err ** 2, axis=(0, 2)) / np.maximum(2 * n_seen, 1))
+    bad = (n_seen > 0) & (point_rms > max(OUTLIER_FACTOR * np.median(point_rms[n_seen > 0]), 3.0 * sigma))
+    return residual, bad
+
+
 def history_motion(X, S_affine, camera='weak-perspective', min_points=MIN_POINTS, rounds=ROUNDS,
                    sigma=0.1, outliers=True):
     """(ObjectMotion over the usable frames, their indices into X) or None.
@@ -130,14 +142,9 @@ def history_motion(X, S_affine, camera='weak-perspective', min_points=MIN_POINTS
         R, S = _MIRROR @ R @ _MIRROR, _MIRROR @ S
     # The shape in the gauge of the oldest usable frame: R_f S reproduces frame f's image.
     proj = scales[:, None, None] * np.einsum('fij,jp->fpi', R[:, :2], S) + c[idx, None, :]
-    err = np.where(seen[idx, :, None], proj - X[idx], 0.0)
-    residual = float(np.sqrt(np.sum(err ** 2) / max(2 * seen[idx].sum(), 1)))
+    residual, bad = _misfit(proj, X[idx], seen[idx], sigma)
     if outliers:
-        # A point that reprojects far worse than the rest is taken for a mislabelled feature
-        # (as pose_tracking does for a window's fit): the fit is redone without it.
-        n_seen = seen[idx].sum(axis=0)
-        point_rms = np.sqrt(np.sum(err ** 2, axis=(0, 2)) / np.maximum(2 * n_seen, 1))
-        bad = (n_seen > 0) & (point_rms > max(OUTLIER_FACTOR * np.median(point_rms[n_seen > 0]), 3.0 * sigma))
+        # The fit is redone without the points _misfit takes for mislabelled features.
         if bad.any() and (~bad).sum() >= min_points:
             X = X.copy()
             X[:, bad] = np.nan
@@ -206,12 +213,8 @@ def plane_history_motion(X, S_plane, base, min_points=MIN_POINTS, rounds=ROUNDS,
     if np.sum(S3[2, placed] ** 3) < 0:                               # the depth mirror
         R, S3 = _MIRROR @ R @ _MIRROR, _MIRROR @ S3
     proj = np.einsum('fij,jp->fpi', R[:, :2], S3) + c[idx, None, :]
-    err = np.where(use[idx, :, None], proj - X[idx], 0.0)
-    residual = float(np.sqrt(np.sum(err ** 2) / max(2 * use[idx].sum(), 1)))
+    residual, bad = _misfit(proj, X[idx], use[idx], sigma)
     if outliers:
-        n_seen = use[idx].sum(axis=0)
-        point_rms = np.sqrt(np.sum(err ** 2, axis=(0, 2)) / np.maximum(2 * n_seen, 1))
-        bad = (n_seen > 0) & (point_rms > max(OUTLIER_FACTOR * np.median(point_rms[n_seen > 0]), 3.0 * sigma))
         if bad.any() and (~bad & base).sum() >= min_points:
             keep = ~bad[base]
             again = plane_history_motion(X[:, ~bad], S_plane[:, keep], base[~bad], min_points, rounds,

@@ -660,6 +660,22 @@ def _in_plane_aspect(shape):
     return float(s[1] / s[0]) if s[0] > 0 else 0.0
 
 
+def _standing_history_fit(over, span, motion):
+    """(rotations, published translations, fit) of a fit over the pose history (the answer of
+    history_motion or plane_history_motion: (fit, rows) or None) when it spans more than the
+    window fit's `span` frames, reprojects within _HISTORY_RESIDUAL of that fit `motion` and
+    is finite; else None."""
+    if over is None:
+        return None
+    fit, rows = over
+    if rows.size <= span or not fit.residual <= _HISTORY_RESIDUAL * motion.residual + SIGMA_FLOOR:
+        return None
+    t = published_translations(fit)
+    if not (np.all(np.isfinite(fit.rotations)) and np.all(np.isfinite(t))):
+        return None
+    return fit.rotations, t, fit
+
+
 def _foreign_share(model, ids, labels, obj):
     """Share of the cached shape's tracks in view (ids, labels: the newest frame's) that another
     object holds; 0 with fewer than _FOREIGN_MIN of them."""
@@ -2288,8 +2304,9 @@ class OnlineSegmenter:
 
     def _remember_track_objects(self, ids, labels):
         """Each labelled feature's object, kept while the pose history holds its track (a
-        plane's fit over the history takes in the tracks it had there: _plane_over_history)."""
-        if self._pose_window is None or not self.compute_poses:
+        plane's fit over the history takes in the tracks it had there: _plane_over_history,
+        under an orthographic camera only, so only then kept)."""
+        if self._pose_window is None or not self.compute_poses or self._pose_camera != 'orthographic':
             return
         labelled = labels >= 0
         self._track_objects.update(zip(ids[labelled].tolist(), labels[labelled].tolist()))
@@ -2332,15 +2349,8 @@ class OnlineSegmenter:
                                         sigma=float(np.median(sigma)))
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
             return None
-        if over is None:
-            return None
-        fit, rows = over
-        if rows.size <= span or not fit.residual <= _HISTORY_RESIDUAL * motion.residual + SIGMA_FLOOR:
-            return None
-        t = published_translations(fit)
-        if not (np.all(np.isfinite(fit.rotations)) and np.all(np.isfinite(t))):
-            return None
-        return fit.rotations, t, fit, hist.stamps[rows], ids
+        stands = _standing_history_fit(over, span, motion)
+        return None if stands is None else (*stands, hist.stamps[over[1]], ids)
 
     def _over_history(self, member_ids, span, motion, sigma):
         """The general fit `motion` of an object's tracks member_ids over the last `span` frames,
@@ -2362,15 +2372,8 @@ class OnlineSegmenter:
                                   sigma=float(np.median(sigma)))
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
             return None
-        if over is None:
-            return None
-        fit, rows = over
-        if rows.size <= span or not fit.residual <= _HISTORY_RESIDUAL * motion.residual + SIGMA_FLOOR:
-            return None
-        t = published_translations(fit)
-        if not (np.all(np.isfinite(fit.rotations)) and np.all(np.isfinite(t))):
-            return None
-        return fit.rotations, t, fit, hist.stamps[rows]
+        stands = _standing_history_fit(over, span, motion)
+        return None if stands is None else (*stands, hist.stamps[over[1]])
 
     def _light_pose(self, obj, check, in_obj, translation):
         """(rotation, translation) of obj on a frame the caller is behind on, without a refit:
