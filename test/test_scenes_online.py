@@ -265,7 +265,12 @@ def test_objects_apart_are_not_merged_on_a_short_common_history(monkeypatch):
     scores, _ = replay_images('enter-leave', 2, tracker=UNRETIRED_TRACKS)
     # Their tracks lie far apart in the image, which alone keeps them apart now (_APART_GAP).
     assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.02, scores['misclassification']
+    # So does the span the fit takes for the tracks the leaving box holds far off its own,
+    # the entering box's (_OFF_CORE_FRAMES): without both, 4.6 % and 2 switches.
     monkeypatch.setattr(online, '_APART_GAP', np.inf)
+    scores, _ = replay_images('enter-leave', 2, tracker=UNRETIRED_TRACKS)
+    assert scores['id_switches'] == 0 and scores['misclassification'] <= 0.03, scores['misclassification']
+    monkeypatch.setattr(online, '_OFF_CORE_FRAMES', 10 ** 9)
     scores, _ = replay_images('enter-leave', 2, tracker=UNRETIRED_TRACKS)
     assert scores['id_switches'] >= 1 and scores['misclassification'] >= 0.03
 
@@ -431,6 +436,21 @@ def test_the_transparent_plane_is_posed_over_the_pose_history_with_the_tracks_it
     assert pose_medians(replay_images_late('transparent', 203, 3, poses=True))[0] <= 1.5
     monkeypatch.setattr(OnlineSegmenter, '_plane_over_history', lambda self, *a: None)
     assert pose_medians(replay_images_late('transparent', 203, 3, poses=True))[0] >= 4.0
+
+
+def test_the_fitted_span_takes_in_the_tracks_an_object_holds_far_off_its_own(monkeypatch):
+    # Enter-leave images seed 213, fits 3 frames late: the entering and the leaving box drift
+    # alike, and the first fit gave the entering box's 7 tracks at the left border to the
+    # leaving box at the right. Its new tracks there took the leaving box's label too, and the
+    # fitted span, kept long enough for most of the leaving box's tracks (as its label's
+    # share), left them out: one object for 30 frames, 6.3 % wrong and a switch (measured).
+    # The tracks an object holds far off its spatial core count as a group of their own: the
+    # span shortens to take in half of them, and the fit splits them off: 2.7 %.
+    scores = replay_images_late('enter-leave', 213, 3)
+    assert scores['misclassification'] <= 0.03, scores['misclassification']
+    assert scores['id_switches'] == 0
+    monkeypatch.setattr(online, '_OFF_CORE_FRAMES', 10 ** 9)
+    assert replay_images_late('enter-leave', 213, 3)['misclassification'] >= 0.05
 
 
 def test_a_box_seen_mostly_through_one_face_is_not_taken_for_a_plane_with_a_foreign_track():

@@ -709,6 +709,10 @@ _PERSPECTIVE_COVERAGE = 0.8
 # Nor may the span leave out more than half of one object's features in view (an object whose
 # tracks are mostly young, as an entering one's are, would drop out of the fit).
 _OBJECT_COVERAGE = 0.5
+# Frames a track an object holds far off its spatial core must have been seen to count
+# towards that coverage on its own (_segment): the first tracks of an entering box, all born
+# in one frame, would set the span to 8 frames, over which it moves as a box leaving does.
+_OFF_CORE_FRAMES = 10
 # Largest angle, degrees, between a longer span's and the window's own turn over the window for
 # the longer span to replace it (a wrong tilt branch of a plane is off by tens of degrees).
 _LONG_AGREEMENT_DEG = 10.0
@@ -822,11 +826,8 @@ def _velocity_field(positions, velocities, at):
     core (beyond _FIELD_CORE median absolute deviations: another body's tracks a fit took
     in, all on one side) are left out, so they neither vote nor widen the spread.
     """
-    origin = np.median(positions, axis=0)
-    mad = np.maximum(np.median(np.abs(positions - origin), axis=0), 1.0)
-    core = (np.abs(positions - origin) <= _FIELD_CORE * mad).all(axis=1)
-    if core.sum() > _FIELD_NEIGHBOURS:
-        positions, velocities = positions[core], velocities[core]
+    core = _spatial_core(positions)
+    positions, velocities = positions[core], velocities[core]
     k = min(_FIELD_NEIGHBOURS, positions.shape[0] - 1)
     tree = cKDTree(positions)
     _, own = tree.query(positions, k=k + 1)
@@ -837,6 +838,15 @@ def _velocity_field(positions, velocities, at):
         _, near = tree.query(at[finite], k=k)
         predicted[finite] = np.median(velocities[near.reshape(-1, k)], axis=1)
     return predicted, spread
+
+
+def _spatial_core(positions):
+    """(m,) which of an object's members' positions (m, 2) lie within _FIELD_CORE median absolute
+    deviations of their median (per axis): all of them when that leaves _FIELD_NEIGHBOURS or fewer."""
+    origin = np.median(positions, axis=0)
+    mad = np.maximum(np.median(np.abs(positions - origin), axis=0), 1.0)
+    core = (np.abs(positions - origin) <= _FIELD_CORE * mad).all(axis=1)
+    return core if core.sum() > _FIELD_NEIGHBOURS else np.ones(len(positions), bool)
 
 
 class OnlineSegmenter:
@@ -1137,6 +1147,16 @@ class OnlineSegmenter:
             # Nor most of one object's features (_OBJECT_COVERAGE), by the last frame's labels.
             last = np.where(run > 0, _labels_of(self._last_ids, self._last_labels, win_ids), -1)
             groups = [run[last == obj] for obj in np.unique(last[last >= 0])]
+            # Nor most of the tracks an object holds far off its spatial core (old enough to
+            # have been tested, over _OFF_CORE_FRAMES): another body's, given it by a fit that
+            # saw too few of them to split them off (enter-leave images 213: the entering
+            # box's first 7 tracks went to the leaving box at the other border, and the window
+            # kept long for the leaving box's tracks left out its new ones for 30 frames).
+            where = X[-1]
+            for obj in np.unique(last[last >= 0]):
+                mine = np.flatnonzero(last == obj)
+                off = mine[~_spatial_core(where[mine])]
+                groups.append(run[off[run[off] >= max(self.min_track_frames, _OFF_CORE_FRAMES)]])
             # Nor most of the tracks no object explains (old enough to have been tested, and
             # failed): an object coming out from behind another, or entering, is made of them.
             groups.append(run[(last < 0) & (run >= self.min_track_frames)])
