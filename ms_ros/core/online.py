@@ -710,8 +710,9 @@ _PERSPECTIVE_COVERAGE = 0.8
 # tracks are mostly young, as an entering one's are, would drop out of the fit).
 _OBJECT_COVERAGE = 0.5
 # Frames a track an object holds far off its spatial core must have been seen to count
-# towards that coverage on its own (_segment): the first tracks of an entering box, all born
-# in one frame, would set the span to 8 frames, over which it moves as a box leaving does.
+# towards that coverage on its own (_segment): at 8, the first tracks of an entering box, all
+# born in one frame, set the span to 8 frames, over which it moved as the box leaving did
+# (enter-leave images 140 at fit lag 3: 0.56 -> 3.69 % and a switch).
 _OFF_CORE_FRAMES = 10
 # Largest angle, degrees, between a longer span's and the window's own turn over the window for
 # the longer span to replace it (a wrong tilt branch of a plane is off by tens of degrees).
