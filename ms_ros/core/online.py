@@ -1147,17 +1147,16 @@ class OnlineSegmenter:
         if self._last_ids.size:
             # Nor most of one object's features (_OBJECT_COVERAGE), by the last frame's labels.
             last = np.where(run > 0, _labels_of(self._last_ids, self._last_labels, win_ids), -1)
-            groups = [run[last == obj] for obj in np.unique(last[last >= 0])]
-            # Nor most of the tracks an object holds far off its spatial core (old enough to
-            # have been tested, over _OFF_CORE_FRAMES): another body's, given it by a fit that
-            # saw too few of them to split them off (enter-leave images 213: the entering
-            # box's first 7 tracks went to the leaving box at the other border, and the window
-            # kept long for the leaving box's tracks left out its new ones for 30 frames).
-            where = X[-1]
+            # Nor most of the tracks one holds far off its spatial core and has held for
+            # _OFF_CORE_FRAMES: another body's, given it by a fit that saw too few of them to
+            # split them off (enter-leave images 213: the entering box's first 7 tracks went to
+            # the leaving box at the other border, and the span, kept long for the leaving
+            # box's tracks, left out the entering box's new ones for 30 frames).
+            groups = []
             for obj in np.unique(last[last >= 0]):
                 mine = np.flatnonzero(last == obj)
-                off = mine[~_spatial_core(where[mine])]
-                groups.append(run[off[run[off] >= max(self.min_track_frames, _OFF_CORE_FRAMES)]])
+                off = mine[~_spatial_core(X[-1, mine])]
+                groups += [run[mine], run[off[run[off] >= max(self.min_track_frames, _OFF_CORE_FRAMES)]]]
             # Nor most of the tracks no object explains (old enough to have been tested, and
             # failed): an object coming out from behind another, or entering, is made of them.
             groups.append(run[(last < 0) & (run >= self.min_track_frames)])
