@@ -6,7 +6,7 @@ import threadpoolctl
 from ms_ros.core.metrics import misclassification
 from ms_ros.core import online
 from ms_ros.core.online import OnlineSegmenter
-from ms_ros.core.replay_scoring import ReplayFrame, score_replay
+from ms_ros.core.replay_scoring import POSE_LAG, ReplayFrame, score_replay
 from ms_ros.synth.frames import feature_frames, klt_frames
 from ms_ros.synth.scenes import build_scene
 
@@ -27,11 +27,11 @@ def replay(name, seed, frames=FRAMES, size=(320, 240), poses=False, **params):
                            lambda k: (k + 1) * 33_333_333, **params)
 
 
-def _segment_frames(scene, frames, poses, stamp_of, segmenter=None, **params):
+def _segment_frames(scene, frames, poses, stamp_of, segmenter=None, pose_lag=POSE_LAG, **params):
     """(score_replay, segmenter) of OnlineSegmenter fed `frames` of `scene`; frame k stamped
-    stamp_of(k); poses: computed at the scene's camera model and scored. segmenter: a callable
-    of the keyword arguments making the segmenter (closed after the frames), None for
-    OnlineSegmenter with fits in line."""
+    stamp_of(k); poses: computed at the scene's camera model and scored over pose_lag frames.
+    segmenter: a callable of the keyword arguments making the segmenter (closed after the
+    frames), None for OnlineSegmenter with fits in line."""
     if poses:
         params.setdefault('camera_model', scene.camera.model)
     if segmenter is None:
@@ -51,7 +51,7 @@ def _segment_frames(scene, frames, poses, stamp_of, segmenter=None, **params):
     finally:
         if segmenter is not None:
             seg.close()
-    return score_replay(out), seg
+    return score_replay(out, pose_lag=pose_lag), seg
 
 
 @pytest.mark.parametrize('name, seed', [('three-bodies', 3), ('enter-leave', 5)])
@@ -369,11 +369,11 @@ def test_a_hiding_box_is_posed_through_the_pose_filter():
     assert far_median(hiding_accel_std=0.0) > 4.5
 
 
-def replay_late(name, seed, lag, poses=False, frames=90, **params):
+def replay_late(name, seed, lag, poses=False, frames=90, pose_lag=POSE_LAG, **params):
     """Scores (score_replay) of a scene's feature tracks (full size) through _LateFits(lag)."""
     scene = build_scene(name, seed=seed)
     return _segment_frames(scene, feature_frames(scene, frames), poses, lambda k: (k + 1) * 33_333_333,
-                           segmenter=lambda **p: _LateFits(lag, **p), **params)[0]
+                           segmenter=lambda **p: _LateFits(lag, **p), pose_lag=pose_lag, **params)[0]
 
 
 def replay_images_late(name, seed, lag, poses=False, frames=90):
@@ -451,6 +451,19 @@ def test_the_fitted_span_takes_in_the_tracks_an_object_holds_far_off_its_own(mon
     assert scores['id_switches'] == 0
     monkeypatch.setattr(online, '_OFF_CORE_FRAMES', 10 ** 9)
     assert replay_images_late('enter-leave', 213, 3)['misclassification'] >= 0.05
+
+
+def test_a_box_coming_into_view_face_first_is_posed_from_its_shape_not_as_a_plane(monkeypatch):
+    # Enter-leave feature tracks seed 216, fits 3 frames late: the entering box's tracks that
+    # cover the fitted span are those of the face that came into view first, and its window
+    # fits were planes (section 8) 13-16 deg off within their 17 frames; its 10-frame rotation
+    # error over the first 40 frames, median 6.5 deg (measured). A plane's fit of a body whose
+    # shape came from a general fit gives way to that shape, which takes in the new tracks: 1.4.
+    def entering_box_median():
+        return pose_medians(replay_late('enter-leave', 216, 3, poses=True, frames=41, pose_lag=10))[0]
+    assert entering_box_median() <= 2.5
+    monkeypatch.setattr(OnlineSegmenter, '_flat_view_of_body', lambda self, model, motion: False)
+    assert entering_box_median() >= 5.0
 
 
 def test_a_box_seen_mostly_through_one_face_is_not_taken_for_a_plane_with_a_foreign_track():

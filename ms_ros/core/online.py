@@ -2183,6 +2183,8 @@ class OnlineSegmenter:
         general, or over much fewer frames or tracks than the fit the shape came from."""
         if depth is not None and depth < _WEAKER_DEPTH * model.depth_info:
             return True
+        if self._flat_view_of_body(model, motion):
+            return True
         if not self._hiding(obj):
             # Back in view, a kept shape yields to a general fit that fixes depth as well.
             return model.kept and (R_w is None or motion is None or motion.degenerate != 'general')
@@ -2192,6 +2194,19 @@ class OnlineSegmenter:
                 or win_stamps.size < _WEAKER_SPAN * model.span
                 or (member_ids.size < _WEAKER_TRACKS * model.ids.size
                     and not (depth is not None and depth >= _STRONGER_DEPTH * model.depth_info)))
+
+    def _flat_view_of_body(self, model, motion):
+        """Whether a window fit under weak perspective is flat (section 8) where the object's
+        cached shape came from a general fit: a body whose tracks over the span lie on the one
+        face that came into view first, or turn too little for the rank test (section 9) to
+        see their depth. The plane's fit leaves its tilt open (and under weak perspective has
+        no longer fit over the pose history): enter-leave feature tracks seed 216, the entering
+        box's plane fits of 66 tracks over 17 frames were 13-16 deg off within the span, and
+        its 10-frame rotation error over frames 20-40 was 6.6 deg (median). Its 3-D shape
+        poses it instead, taking in its new tracks as a hiding object's shape does: 1.4 deg.
+        (Under orthography a plane's fit is redone over the pose history instead.)"""
+        return (self._pose_camera == 'weak-perspective' and motion is not None
+                and motion.degenerate == 'planar' and model.depth_info is not None)
 
     def _depth_info(self, member_ids, stamps, sigma):
         """depth_information of the complete tracks member_ids over those of `stamps` where all are seen."""
@@ -2537,10 +2552,10 @@ class OnlineSegmenter:
                 # shape came from: that 3-D shape poses them better than the window fit, a flat
                 # one of which an affine camera leaves the tilt open (section 8). Only a hiding
                 # object's shape is posed from its last rotation and takes in new tracks.
-                hiding = self._hiding(int(obj))
-                inc = self._pose_from_model(model, check, in_obj, int(obj), kept=hiding)
+                keep = self._hiding(int(obj)) or self._flat_view_of_body(model, motion)
+                inc = self._pose_from_model(model, check, in_obj, int(obj), kept=keep)
                 if inc is not None:
-                    model.kept, model.age = model.kept or hiding, 0
+                    model.kept, model.age = model.kept or keep, 0
                     self._pose_models[int(obj)] = model
                     translations[k] = inc[1]
                     rotations[k] = self._record_pose(int(obj), int(stamps[-1]), inc, model, check, in_obj)
