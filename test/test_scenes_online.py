@@ -453,6 +453,20 @@ def test_the_fitted_span_takes_in_the_tracks_an_object_holds_far_off_its_own(mon
     assert replay_images_late('enter-leave', 213, 3)['misclassification'] >= 0.05
 
 
+def test_two_parts_of_a_group_far_apart_are_a_start_for_the_cut_of_one_object_more(monkeypatch):
+    # Enter-leave images seed 222, fits 3 frames late: the entering box (left border) and the
+    # leaving box (right border) drift alike, and from frame 17 they were one group; the cut
+    # for three objects split off 5-24 tracks of either, gaining 0-1.3 over some windows
+    # (bar 2 for parts far apart), and the split waited until frame 38: 6.1 % wrong and a
+    # switch (measured). The group's two parts far apart in the image start that cut as well,
+    # and it is taken when it fits better: the boxes split at frame 20, 1.1 %.
+    scores = replay_images_late('enter-leave', 222, 3)
+    assert scores['misclassification'] <= 0.02, scores['misclassification']
+    assert scores['id_switches'] == 0
+    monkeypatch.setattr(online, '_apart_split_start', lambda W, labels, k: None)
+    assert replay_images_late('enter-leave', 222, 3)['misclassification'] >= 0.05
+
+
 def test_a_box_coming_into_view_face_first_is_posed_from_its_shape_not_as_a_plane(monkeypatch):
     # Enter-leave feature tracks seed 216, fits 3 frames late: the entering box's tracks that
     # cover the fitted span are those of the face that came into view first, and its window

@@ -19,6 +19,8 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse
+import scipy.sparse.csgraph
 from scipy.spatial import cKDTree
 
 from ms_ros.core import epipolar, ksubspaces, metric_fusion, subspace
@@ -279,6 +281,47 @@ def _split_halves(orders, values):
             yield k, halves
 
 
+# Fewest tracks of each part of a group that _apart_split_start splits.
+_APART_PART = 8
+
+
+def _apart_split_start(W, labels, k):
+    """k + 1 group labels with the group of `labels` whose tracks fall into two parts far
+    apart at the window's newest frame (no track of one within _APART_GAP of the group's median
+    nearest-neighbour spacing of the other: connected components of that neighbourhood, the
+    largest against the rest, each of _APART_PART tracks or more) split there; None if no group
+    does. The group with the widest such gap is split."""
+    T = W.shape[0] // 2
+    P = np.column_stack([W[T - 1], W[2 * T - 1]])
+    best = None
+    for j in range(k):
+        members = np.flatnonzero(labels == j)
+        if members.size < 2 * _APART_PART:
+            continue
+        tree = cKDTree(P[members])
+        spacing = float(np.median(tree.query(P[members], k=2)[0][:, 1]))
+        if not spacing > 0:
+            continue
+        pairs = tree.query_pairs(_APART_GAP * spacing, output_type='ndarray')
+        graph = scipy.sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
+                                        shape=(members.size, members.size))
+        n, comp = scipy.sparse.csgraph.connected_components(graph, directed=False)
+        if n < 2:
+            continue
+        largest = np.bincount(comp).argmax()
+        part = comp == largest
+        if min(part.sum(), (~part).sum()) < _APART_PART:
+            continue
+        gap = float(cKDTree(P[members[part]]).query(P[members[~part]])[0].min()) / spacing
+        if best is None or gap > best[0]:
+            best = (gap, members[~part])
+    if best is None:
+        return None
+    out = labels.copy()
+    out[best[1]] = k
+    return out
+
+
 def _split_apartness(orders, P):
     """{k: how far apart in the image lie the two halves of the group that the (k + 1)-object
     candidate splits from the k-object one}: the gap between their nearest tracks, in units of
@@ -460,6 +503,23 @@ def _order_candidates(seg, W, sigma=None, d=3, warm_k=0):
         start = merges[k][0] if merges.get(k) is not None else _merge_start(W, labs[k + 1], k + 1, d)
         if start is not None and _fits_better(W, labs[k], start, k, d):
             labs[k] = start
+    if complete:
+        for k in sorted(labs):
+            if k + 1 not in labs:
+                continue
+            # Two bodies that move alike over a short window (an entering box and a leaving
+            # one drifting the same way) are one group to the spectral cut, whose cut for one
+            # object more splits off a few tracks of either instead: the group's two parts far
+            # apart in the image are another start for that cut.
+            start = _apart_split_start(W, labs[k], k)
+            if start is not None:
+                start = _refined(W, start, k + 1, d)
+                if _fits_better(W, labs[k + 1], start, k + 1, d):
+                    D = subspace.affine_subspace_distances(W, start, k + 1, d)
+                    labs[k + 1] = start
+                    resid[k + 1] = subspace.total_distance(D, start) / max(int(np.count_nonzero(start >= 0)), 1)
+                    sils[k + 1] = float(subspace.subspace_silhouette(D, start))
+                    mended.pop(k + 1, None)
     out = {}
     for k in sorted(labs):
         labels = labs[k]
