@@ -884,7 +884,10 @@ def test_an_object_split_in_two_by_the_warm_start_competes_merged_for_one_object
     warm = _order_candidates(Fit, W, None, 3, warm_k=4)
     assert misclassification(warm[3][0], truth) == 0.0
     assert warm[3][1] <= Fit.residuals_[4]
-    np.testing.assert_array_equal(warm[4][0], cold[4][0])
+    # The cut for one object more is the segmenter's, or one that fits better (another start:
+    # a group's parts far apart, _apart_split_start), warm or cold.
+    for fit in (warm, cold):
+        assert fit[4][1] <= Fit.residuals_[4] * (1 + 1e-9)
 
 
 def test_the_warm_start_count_also_starts_from_two_of_one_more_merged(monkeypatch):
