@@ -2262,7 +2262,7 @@ class OnlineSegmenter:
         see their depth. The plane's fit leaves its tilt open (and under weak perspective has
         no longer fit over the pose history): enter-leave feature tracks seed 216, the entering
         box's plane fits of 66 tracks over 17 frames were 13-16 deg off within the span, and
-        its 10-frame rotation error over frames 20-40 was 6.6 deg (median). Its 3-D shape
+        its 10-frame rotation error over frames 20-40 was 6.5 deg (median). Its 3-D shape
         poses it instead, taking in its new tracks as a hiding object's shape does: 1.4 deg.
         (Under orthography a plane's fit is redone over the pose history instead.)"""
         return (self._pose_camera == 'weak-perspective' and motion is not None
@@ -2611,7 +2611,8 @@ class OnlineSegmenter:
                 # are flat (one face of a box), far fewer or much shorter than the ones the
                 # shape came from: that 3-D shape poses them better than the window fit, a flat
                 # one of which an affine camera leaves the tilt open (section 8). Only a hiding
-                # object's shape is posed from its last rotation and takes in new tracks.
+                # object's shape, or that of a body whose fit is flat (_flat_view_of_body), is
+                # posed from its last rotation and takes in new tracks.
                 keep = self._hiding(int(obj)) or self._flat_view_of_body(model, motion)
                 inc = self._pose_from_model(model, check, in_obj, int(obj), kept=keep)
                 if inc is not None:
