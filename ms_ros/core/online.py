@@ -515,9 +515,7 @@ def _order_candidates(seg, W, sigma=None, d=3, warm_k=0):
             if start is not None:
                 start = _refined(W, start, k + 1, d)
                 if _fits_better(W, labs[k + 1], start, k + 1, d):
-                    D = subspace.affine_subspace_distances(W, start, k + 1, d)
-                    labs[k + 1] = start
-                    resid[k + 1] = subspace.total_distance(D, start) / max(int(np.count_nonzero(start >= 0)), 1)
+                    labs[k + 1], resid[k + 1], D = _scored(W, start, k + 1, d)
                     sils[k + 1] = float(subspace.subspace_silhouette(D, start))
                     mended.pop(k + 1, None)
     out = {}
@@ -606,15 +604,10 @@ def _best_merge(W, labels, k, d=3, release=True):
     """(labels, mean squared subspace distance, subspace silhouette) of the best k - 1 group
     labelling made by merging two of the k groups and refining (K-subspaces; release: letting
     go of captured parts, _refined); None if none is."""
-    def scored(lab):
-        D = subspace.affine_subspace_distances(W, lab, k - 1, d)
-        n = int(np.count_nonzero(lab >= 0))
-        return lab, subspace.total_distance(D, lab) / n if n else np.inf, D
-
     best = None
     for merged in _pair_merges(labels, k):
         # (Only the best merge lets go of a captured part, below: the search stays cheap.)
-        cand = scored(_refined(W, merged, k - 1, d, release=False))
+        cand = _scored(W, _refined(W, merged, k - 1, d, release=False), k - 1, d)
         if np.isfinite(cand[1]) and (best is None or cand[1] < best[1]):
             best = cand
     if best is None:
@@ -622,9 +615,16 @@ def _best_merge(W, labels, k, d=3, release=True):
     if release:
         released = ksubspaces.release_captured(W, best[0], k - 1, min(d, W.shape[0] - 1))
         if released is not best[0]:
-            best = scored(released)
+            best = _scored(W, released, k - 1, d)
     merged, rss, D = best
     return merged, rss, float(subspace.subspace_silhouette(D, merged))
+
+
+def _scored(W, labels, k, d=3):
+    """(labels, mean squared subspace distance, distances (k, N)) of a k-group labelling."""
+    D = subspace.affine_subspace_distances(W, labels, k, d)
+    n = int(np.count_nonzero(labels >= 0))
+    return labels, subspace.total_distance(D, labels) / n if n else np.inf, D
 
 
 def _affine_basis(Wk, d, noise_floor):
