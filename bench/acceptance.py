@@ -47,7 +47,7 @@ def cpu_probe():
         return 1e3 * (time.perf_counter() - t)
 
 
-def run_one(scene, camera, seed, kind, rate, workdir, domain):
+def run_one(scene, camera, seed, kind, rate, workdir, domain, executor=None):
     bag = workdir / f'{scene}_{seed}_{kind}'
     cmd = [BIN / 'ms-synth', scene, '--seed', str(seed), '--out', str(bag), '--force']
     if kind == 'features':
@@ -55,7 +55,8 @@ def run_one(scene, camera, seed, kind, rate, workdir, domain):
     subprocess.run(cmd, check=True, capture_output=True)
     probe = cpu_probe()
     res = subprocess.run([BIN / 'ms-replay', str(bag), '--rate', str(rate), '--json',
-                          '--domain-id', str(domain), '--out', str(bag) + '_replay'],
+                          '--domain-id', str(domain), '--out', str(bag) + '_replay']
+                         + (['--executor', executor] if executor else []),
                          capture_output=True, text=True)
     if res.returncode != 0:
         return {'scene': scene, 'seed': seed, 'kind': kind, 'error': res.stderr.strip()[-300:]}
@@ -84,6 +85,7 @@ def main(argv=None):
     ap.add_argument('--kinds', nargs='+', default=['images', 'features'], choices=['images', 'features'])
     ap.add_argument('--scenes', nargs='+', default=None)
     ap.add_argument('--rate', type=float, default=1.0)
+    ap.add_argument('--executor', choices=('events', 'single'), help="ms-replay's executor (default: its own)")
     ap.add_argument('--out', default=str(pathlib.Path(__file__).with_name('acceptance.json')))
     args = ap.parse_args(argv)
     rows = []
@@ -94,7 +96,7 @@ def main(argv=None):
                 continue
             for kind in args.kinds:
                 for seed in args.seeds:
-                    row = run_one(scene, camera, seed, kind, args.rate, pathlib.Path(tmp), domain)
+                    row = run_one(scene, camera, seed, kind, args.rate, pathlib.Path(tmp), domain, args.executor)
                     rows.append(row)
                     if 'error' in row:
                         print(f'{scene:20s} {kind:8s} seed {seed:3d}  ERROR {row["error"]}', flush=True)

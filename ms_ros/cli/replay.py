@@ -3,8 +3,8 @@
     ms-replay BAG [--out OUT] [--params YAML] [--rate R] [--image-topic T] [--json]
 
 Player, tracker, segmenter and recorder run in this one process on one
-executor (rclpy's EventsExecutor), talking over real DDS, on the bag's clock
-(/clock from the player, use_sim_time for the rest).
+executor (rclpy's SingleThreadedExecutor), talking over real DDS, on the bag's
+clock (/clock from the player, use_sim_time for the rest).
 """
 import argparse
 import json
@@ -70,8 +70,14 @@ def parse_args(argv=None):
     # then works on the next frame while the segmenter labels this one, 10-15 % faster than 1;
     # 1 for a feature bag, where a second frame would only wait in the segmenter's queue).
     p.add_argument('--max-in-flight', type=int, help=argparse.SUPPRESS)
-    # rclpy's executor, for comparisons (events: rclpy.experimental.EventsExecutor).
-    p.add_argument('--executor', choices=('events', 'single'), default='events',
+    # rclpy's executor, for comparisons (events: rclpy.experimental.EventsExecutor). Not the
+    # events one by default: at real time with the segmenter running it held the tracker's
+    # images back 100-600 ms at a time, 2-5 times a bag, while the player's timer ran on (the
+    # tracker then lost the frames beyond its queue): occlusion images seed 237, 65-80 of 90
+    # frames tracked and 5-12 % wrong in 4 runs of 4, against 90 of 90 and 1.2 % with this
+    # one; all image scenes, seeds 236 and 237: 10 -> 15 of 16 pass (bench/acceptance.py
+    # --executor). As fast at rate 0 (the bundled two-bodies bag: 28-31 fps against 32-36).
+    p.add_argument('--executor', choices=('events', 'single'), default='single',
                    help=argparse.SUPPRESS)
     # The tracking half alone (benchmarks, or a bag for another segmenter).
     p.add_argument('--no-segmenter', action='store_true', help=argparse.SUPPRESS)
