@@ -2,9 +2,10 @@
 
     ms-replay BAG [--out OUT] [--params YAML] [--rate R] [--image-topic T] [--json]
 
-Player, tracker, segmenter and recorder run in this one process on one
-executor (rclpy's SingleThreadedExecutor), talking over real DDS, on the bag's
-clock (/clock from the player, use_sim_time for the rest).
+Player, tracker, segmenter and recorder run in this one process, the tracker on
+an executor thread of its own and the rest on rclpy's EventsExecutor, talking
+over real DDS, on the bag's clock (/clock from the player, use_sim_time for the
+rest).
 """
 import argparse
 import json
@@ -70,14 +71,9 @@ def parse_args(argv=None):
     # then works on the next frame while the segmenter labels this one, 10-15 % faster than 1;
     # 1 for a feature bag, where a second frame would only wait in the segmenter's queue).
     p.add_argument('--max-in-flight', type=int, help=argparse.SUPPRESS)
-    # rclpy's executor, for comparisons (events: rclpy.experimental.EventsExecutor). Not the
-    # events one by default: at real time with the segmenter running it held the tracker's
-    # images back 100-600 ms at a time, 2-5 times a bag, while the player's timer ran on (the
-    # tracker then lost the frames beyond its queue): occlusion images seed 237, 65-80 of 90
-    # frames tracked and 5-12 % wrong in 4 runs of 4, against 90 of 90 and 1.2 % with this
-    # one; all image scenes, seeds 236 and 237: 10 -> 15 of 16 pass (bench/acceptance.py
-    # --executor). As fast at rate 0 (the bundled two-bodies bag: 28-31 fps against 32-36).
-    p.add_argument('--executor', choices=('events', 'single'), default='single',
+    # rclpy's executor for all but the tracker, for comparisons (events:
+    # rclpy.experimental.EventsExecutor).
+    p.add_argument('--executor', choices=('events', 'single'), default='events',
                    help=argparse.SUPPRESS)
     # The tracking half alone (benchmarks, or a bag for another segmenter).
     p.add_argument('--no-segmenter', action='store_true', help=argparse.SUPPRESS)
@@ -199,6 +195,26 @@ def _events_executor(context):
     return executor
 
 
+def _spin_in_thread(context, node):
+    """A SingleThreadedExecutor spinning node in a daemon thread; the executor, to shut down.
+
+    The tracker has one of its own: on the EventsExecutor with the others, at real time with the
+    segmenter running, its images were held back 100-600 ms at a time, 2-5 times a bag, while
+    the player's timer ran on (and it lost the frames beyond its queue): occlusion images seed
+    237, 65-80 of 90 frames tracked and 5-12 % wrong in 4 runs of 4; 90 of 90, 1.2 % on its
+    own thread. (All of them on one SingleThreadedExecutor cured that too, but feature bags
+    then lagged: three-bodies features 238, p50 96-172 ms and an object 17-20 deg off in 2
+    runs of 3, against 30-66 ms.) KLT's OpenCV calls let go of the GIL.
+    """
+    import threading
+
+    from rclpy.executors import SingleThreadedExecutor
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    threading.Thread(target=executor.spin, name=f'spin {node.get_name()}', daemon=True).start()
+    return executor
+
+
 def _report_finished_frames(segmenter, player, executor):
     """Acknowledge each frame to the player once the segmenter's worker has processed it.
 
@@ -279,6 +295,8 @@ def _run_nodes(args, reader, frame, frame_type, n_frames, out, recorded=None):
         context.try_shutdown()
         raise
 
+    side_executors = []
+
     def make(factory, **kwargs):
         # No parameter services inside ms-replay: six fewer entities per node in every wait set.
         try:
@@ -306,8 +324,9 @@ def _run_nodes(args, reader, frame, frame_type, n_frames, out, recorded=None):
             Parameter('ack_topics', value=main_acks or ['']),
             Parameter('ack_timeout', value=ACK_TIMEOUT_S),
             Parameter('max_in_flight', value=args.max_in_flight or (2 if images else 1))])
+        tracker = None
         if images:
-            make(TrackerNode, parameter_overrides=sim + [
+            tracker = make(TrackerNode, parameter_overrides=sim + [
                 Parameter('image_topic', value=frame),
                 Parameter('compressed', value=frame_type.endswith('CompressedImage')),
                 Parameter('image_qos', value='reliable'),
@@ -331,16 +350,20 @@ def _run_nodes(args, reader, frame, frame_type, n_frames, out, recorded=None):
         if recorded is not None:
             recorder.on_recorded = lambda t, raw: recorded[t].append(raw) if t in recorded else None
         for node in nodes:
-            executor.add_node(node)
+            if node is not tracker:
+                executor.add_node(node)
+        if tracker is not None:
+            side_executors.append(_spin_in_thread(context, tracker))
         return _play(args, context, executor, nodes, player, recorder, frame, n_frames,
                      LABELS_TOPIC if segmenting else FEATURES_TOPIC,
                      segmenting or images, t_start) | {'segmenter': segmenting,
                                                        'camera_model_from_bag': camera}
     finally:
-        try:
-            executor.shutdown(timeout_sec=1.0)
-        except Exception:  # shutting down: a failing shutdown must not hide the result
-            pass
+        for ex in [executor] + side_executors:
+            try:
+                ex.shutdown(timeout_sec=1.0)
+            except Exception:  # shutting down: a failing shutdown must not hide the result
+                pass
         for node in nodes:
             try:
                 node.destroy_node()
