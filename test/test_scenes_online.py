@@ -27,11 +27,12 @@ def replay(name, seed, frames=FRAMES, size=(320, 240), poses=False, **params):
                            lambda k: (k + 1) * 33_333_333, **params)
 
 
-def _segment_frames(scene, frames, poses, stamp_of, segmenter=None, pose_lag=POSE_LAG, **params):
+def _segment_frames(scene, frames, poses, stamp_of, segmenter=None, pose_lag=POSE_LAG, behind=None, **params):
     """(score_replay, segmenter) of OnlineSegmenter fed `frames` of `scene`; frame k stamped
     stamp_of(k); poses: computed at the scene's camera model and scored over pose_lag frames.
     segmenter: a callable of the keyword arguments making the segmenter (closed after the
-    frames), None for OnlineSegmenter with fits in line."""
+    frames), None for OnlineSegmenter with fits in line. behind(k): frame k comes with more
+    waiting (OnlineSegmenter.process behind=True)."""
     if poses:
         params.setdefault('camera_model', scene.camera.model)
     if segmenter is None:
@@ -42,7 +43,7 @@ def _segment_frames(scene, frames, poses, stamp_of, segmenter=None, pose_lag=POS
     try:
         for k, (ids, u, v, sigma, labels) in enumerate(frames):
             stamp = stamp_of(k)
-            res = seg.process(ids, u, v, sigma, stamp=stamp)
+            res = seg.process(ids, u, v, sigma, stamp=stamp, behind=bool(behind and behind(k)))
             if res is not None:
                 truth = dict(zip(ids.tolist(), labels.tolist()))
                 est = dict(zip(res.object_ids.tolist(), res.rotations)) if poses else {}
@@ -369,11 +370,13 @@ def test_a_hiding_box_is_posed_through_the_pose_filter():
     assert far_median(hiding_accel_std=0.0) > 4.5
 
 
-def replay_late(name, seed, lag, poses=False, frames=90, pose_lag=POSE_LAG, **params):
-    """Scores (score_replay) of a scene's feature tracks (full size) through _LateFits(lag)."""
+def replay_late(name, seed, lag, poses=False, frames=90, pose_lag=POSE_LAG, behind=None, **params):
+    """Scores (score_replay) of a scene's feature tracks (full size) through _LateFits(lag);
+    behind: as for _segment_frames."""
     scene = build_scene(name, seed=seed)
     return _segment_frames(scene, feature_frames(scene, frames), poses, lambda k: (k + 1) * 33_333_333,
-                           segmenter=lambda **p: _LateFits(lag, **p), pose_lag=pose_lag, **params)[0]
+                           segmenter=lambda **p: _LateFits(lag, **p), pose_lag=pose_lag, behind=behind,
+                           **params)[0]
 
 
 def replay_images_late(name, seed, lag, poses=False, frames=90):
@@ -615,3 +618,31 @@ def test_a_leaving_box_is_held_though_an_entering_box_is_born_where_it_was():
     scores = replay_late('enter-leave', 184, 1)
     assert scores['id_switches'] == 0, scores['id_switches']
     assert scores['misclassification'] <= 0.01, scores['misclassification']
+
+
+# The frames (1) the segmenter was behind the camera on in one real-time run of enter-leave
+# feature tracks seed 241 (bench/replay_timing.py record): from frame 19, most of them.
+_BEHIND_ENTER_LEAVE_241 = '0' * 19 + ('11101110110111111110111111110111110111111111111011010101101001010110110')
+
+
+def _old_light_pose(self, obj, check, in_obj, translation):
+    """OnlineSegmenter._light_pose before it let a hiding or shapeless object be posed in full."""
+    model = self._pose_models.get(obj)
+    if model is not None and not model.kept:
+        inc = self._pose_from_model(model, check, in_obj, obj)
+        if inc is not None:
+            return self._record_pose(obj, int(check.stamp), inc, model, check, in_obj), inc[1]
+    return self.pose_chains.update(obj, self.window.stamps[-1:], None, None, None, extrapolate=True,
+                                   smooth=self._smooths(obj)), translation
+
+
+def test_a_segmenter_behind_the_camera_still_refits_a_box_as_it_begins_to_leave(monkeypatch):
+    # Enter-leave feature tracks seed 241, fits 3 frames late, frames behind as in that run:
+    # posed from their cached shapes only, the leaving box had no refit from frame 31 to 38
+    # and was kept, from frame 39, with the shape of the fit of frame 30, then went astray:
+    # 30-frame error 5.3 deg (the run itself: 5.3; 1.1 when no frame is behind). A hiding
+    # object is posed in full even when behind: 2.8.
+    behind = lambda k: _BEHIND_ENTER_LEAVE_241[k] == '1'
+    assert pose_medians(replay_late('enter-leave', 241, 3, poses=True, behind=behind))[2] <= 3.3
+    monkeypatch.setattr(OnlineSegmenter, '_light_pose', _old_light_pose)
+    assert pose_medians(replay_late('enter-leave', 241, 3, poses=True, behind=behind))[2] >= 4.5
