@@ -1145,8 +1145,7 @@ def test_the_wait_for_a_confirmed_first_model_is_visible_and_bounded():
 
 def test_frames_behind_are_posed_without_a_refit_and_keep_the_pose_score(monkeypatch):
     # Every other frame "behind" (more frames waiting): posed from the cached shapes or at
-    # the recent rate, hardly a window factorization (only for an object its shape no longer
-    # fits, or none: _light_pose), and the 30-frame score stays as it was.
+    # the recent rate, no window factorization, and the 30-frame score stays as it was.
     from ms_ros.core import online
     from ms_ros.core.replay_scoring import pose_error_summary
     scene = make_scene(n_frames=80, seed=5, points=(80, 60), enter=(0, 0), leave=(None, None),
@@ -1154,7 +1153,7 @@ def test_frames_behind_are_posed_without_a_refit_and_keep_the_pose_score(monkeyp
     fits = []
     real = online.window_motion
     monkeypatch.setattr(online, 'window_motion', lambda *a, **k: fits.append(1) or real(*a, **k))
-    scores, light_fits, behind_fitted, behind_frames = {}, None, 0, 0
+    scores, light_fits = {}, None
     for every in (0, 2):
         seg = OnlineSegmenter(segmenter_factory=oracle_factory(scene), min_frames=10)
         results = []
@@ -1163,9 +1162,7 @@ def test_frames_behind_are_posed_without_a_refit_and_keep_the_pose_score(monkeyp
             n = len(fits)
             out = seg.process(scene.ids[f], scene.u[f], scene.v[f], None, scene.stamps[f], behind=behind)
             if behind and out is not None:
-                behind_frames += 1
-                behind_fitted += len(fits) > n
-                assert out.stats['light_poses']
+                assert len(fits) == n and out.stats['light_poses']
                 assert np.all(np.isfinite(out.rotations)) and np.all(np.isfinite(out.translations))
                 light_fits = True
             if out is not None:
@@ -1173,8 +1170,6 @@ def test_frames_behind_are_posed_without_a_refit_and_keep_the_pose_score(monkeyp
         frames = pose_frames(results, scene)
         scores[every] = max(o['median'] for o in pose_error_summary(frames, lag=30)['per_object'])
     assert light_fits
-    # (measured: 2 of 35 behind frames fitted)
-    assert behind_fitted <= 0.1 * behind_frames, (behind_fitted, behind_frames)
     # measured 0.13 every frame refitted, 0.14 every other one light
     assert scores[2] < 1.0 and scores[2] < scores[0] + 0.3, scores
 

@@ -626,7 +626,7 @@ _BEHIND_ENTER_LEAVE_241 = '0' * 19 + ('11101110110111111110111111110111110111111
 
 
 def _old_light_pose(self, obj, check, in_obj, translation):
-    """OnlineSegmenter._light_pose before it let a hiding or shapeless object be posed in full."""
+    """OnlineSegmenter._light_pose before it let a hiding object be posed in full."""
     model = self._pose_models.get(obj)
     if model is not None and not model.kept:
         inc = self._pose_from_model(model, check, in_obj, obj)

@@ -2472,29 +2472,26 @@ class OnlineSegmenter:
 
     def _light_pose(self, obj, check, in_obj, translation):
         """(rotation, translation) of obj on a frame the caller is behind on, without a refit:
-        from its cached shape if that is a plain one (newest_pose, eq. 4 for M_f), or a kept
-        one turned on at its recent rate (as for a frame no fit fixes). None when it has no
-        shape (not rank 3: a plane, a rod), its plain shape no longer fits, or its object has
-        begun to hide: it is then posed in full (_poses).
-
-        Behind the camera for most frames, a segmenter that turned every such object on at its
-        recent rate let them drift for as long, and kept a hiding box with the shape of a fit
-        9 frames old (its refits had waited), which went 9 deg astray. The timings of 24
-        real-time runs of 10 bags replayed offline (bench/replay_timing.py), 30-frame errors:
-        enter-leave feature tracks seed 240 8.8 -> 3.6 deg, 3.3 -> 2.9; seed 241 5.3 -> 2.8;
-        transparent images 241 2.5 -> 0.2; three-bodies features 238 1.7 -> 0.3; but the rod
-        of planar-linear features 243 2.5 -> 3.4. Failing runs 5 -> 4.
-        """
+        from its cached shape if that is a plain one (newest_pose, eq. 4 for M_f), else turned
+        on at its recent rate (as for a frame no fit fixes). None when its object has a plain
+        shape and has begun to hide: it is then posed in full (_poses), for the shape it will
+        be kept with is chosen now. Behind the camera for most frames, a hiding box was kept
+        with the shape of a fit 9 frames old (its refits had waited) and went astray: the
+        timings of real-time runs replayed offline (bench/replay_timing.py), 30-frame errors,
+        enter-leave feature tracks seed 241 5.3 -> 2.8 deg, seed 240 8.8 -> 3.5. (Posing in
+        full also an object whose shape no longer fits, or that has none, mended more on those
+        timings, transparent images 241 2.5 -> 0.2 deg, but at real time its refits put the
+        segmenter further behind: moving-camera features 244, label p50 80 -> 200 ms.)"""
         model = self._pose_models.get(obj)
-        if model is None or (not model.kept and self._hiding(obj)):
-            return None
-        if not model.kept:
+        if model is not None and not model.kept:
+            if self._hiding(obj):
+                return None
             inc = self._pose_from_model(model, check, in_obj, obj)
-            return None if inc is None else (
-                self._record_pose(obj, int(check.stamp), inc, model, check, in_obj), inc[1])
+            if inc is not None:
+                return self._record_pose(obj, int(check.stamp), inc, model, check, in_obj), inc[1]
         rotation = self.pose_chains.update(obj, self.window.stamps[-1:], None, None, None, extrapolate=True,
                                            smooth=self._smooths(obj))
-        if model.scale:
+        if model is not None and model.scale:
             # The image centroid at the relative depth of the shape's last scale, 1 / s, as
             # the fits publish it (published_translations).
             depth = 1.0 if self._pose_camera == 'orthographic' else 1.0 / model.scale
