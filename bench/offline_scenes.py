@@ -48,9 +48,25 @@ class LaggedFitSegmenter(OnlineSegmenter):
         if self._pending is None:
             return False
         started = self._pending[1][5]        # the frame whose window the fit saw (_segment's meta)
-        if self._frames - started < self.fit_lag:
+        if self._frames < self.adoption_frame(started):
             return False
         return super()._collect(wait=True)
+
+    def adoption_frame(self, started):
+        """The frame (OnlineSegmenter._frames) on which the fit of frame `started` is adopted."""
+        return started + self.fit_lag
+
+
+def segmenter_camera(scene):
+    """The OnlineSegmenter camera_model of a scene's camera."""
+    return {'pinhole': 'perspective'}.get(scene.camera.model, scene.camera.model)
+
+
+def replay_frame(k, ids, labels, result, scene):
+    """ReplayFrame of frame k's FrameLabels `result`, truth from the tracker's `labels` of `ids`."""
+    truth = dict(zip(ids.tolist(), labels.tolist()))
+    return ReplayFrame((k + 1) * FRAME_NS, result.labels, np.array([truth[i] for i in result.ids.tolist()]),
+                       dict(zip(result.object_ids.tolist(), result.rotations)), scene.poses(k)[0])
 
 
 def dropped_frames(spec, seed):
@@ -77,7 +93,7 @@ def run_scene(name, seed, frames=90, params=None, images=False, tracker=None, fi
     drop: a --drop spec (dropped_frames), frames lost before the tracker."""
     scene = build_scene(name, seed=seed)
     keep = dropped_frames(drop, seed)
-    camera = {'pinhole': 'perspective'}.get(scene.camera.model, scene.camera.model)
+    camera = segmenter_camera(scene)
     if fit_lag > 0:
         seg = LaggedFitSegmenter(fit_lag, camera_model=camera, **(params or {}))
     else:
@@ -90,11 +106,8 @@ def run_scene(name, seed, frames=90, params=None, images=False, tracker=None, fi
             continue
         ids, u, v, sigma, labels = item
         res = seg.process(ids, u, v, sigma, stamp=(k + 1) * FRAME_NS)
-        if res is None:
-            continue
-        truth = dict(zip(ids.tolist(), labels.tolist()))
-        out.append(ReplayFrame((k + 1) * FRAME_NS, res.labels, np.array([truth[i] for i in res.ids.tolist()]),
-                               dict(zip(res.object_ids.tolist(), res.rotations)), scene.poses(k)[0]))
+        if res is not None:
+            out.append(replay_frame(k, ids, labels, res, scene))
     seg.close()
     return score_replay(out), camera
 

@@ -20,17 +20,17 @@ import pathlib
 import subprocess
 import sys
 
-import numpy as np
 import threadpoolctl
 
 from ms_ros.core.online import OnlineSegmenter
-from ms_ros.core.replay_scoring import ReplayFrame, score_replay
+from ms_ros.core.replay_scoring import score_replay
 from ms_ros.synth.frames import feature_frames, klt_frames
 from ms_ros.synth.scenes import build_scene
 
+from offline_scenes import FRAME_NS, LaggedFitSegmenter, replay_frame, segmenter_camera
+
 BIN = pathlib.Path(sys.executable).parent
 HOOK = pathlib.Path(__file__).with_name('timing_hook')
-FRAME_NS = 33_333_333
 
 
 def read_timing(path):
@@ -46,46 +46,41 @@ def read_timing(path):
     return {round((s - stamp0) / FRAME_NS): b for s, b in processed}, adopted
 
 
-class TimedSegmenter(OnlineSegmenter):
-    """An OnlineSegmenter whose background fit (a thread) is adopted on the frame the recorded
-    run adopted the fit of the same frame on (3 frames later for a fit it never started)."""
+class TimedSegmenter(LaggedFitSegmenter):
+    """A LaggedFitSegmenter whose fit of a frame is adopted on the frame the recorded run
+    adopted it on (3 frames later for a fit it never started), and which waits for its first
+    fit as the node does (OnlineSegmenter.process)."""
 
     def __init__(self, adopted, **kwargs):
-        super().__init__(background='thread', **kwargs)
+        super().__init__(3, **kwargs)
         self.adopted = adopted
-        self.unrecorded_fits = 0
+        self.unrecorded = set()
+
+    def adoption_frame(self, started):
+        if started not in self.adopted:
+            self.unrecorded.add(started)
+        return self.adopted.get(started, started + self.fit_lag)
 
     def _collect(self, wait=False):
-        if self._pending is None:
-            return False
-        started = self._pending[1][5]
-        due = self.adopted.get(started)
-        if due is None:
-            self.unrecorded_fits += 1
-            due = started + 3
-        if self._frames < due and not wait:
-            return False
-        return super()._collect(wait=True)
+        if wait and self._pending is not None:
+            return OnlineSegmenter._collect(self, wait=True)
+        return super()._collect(wait)
 
 
 def replay(scene_name, seed, timing, images=False, behind=True):
     """score_replay of the scene with a recorded run's timing; and the fits it had not recorded."""
     behind_of, adopted = read_timing(timing)
     scene = build_scene(scene_name, seed=seed)
-    camera = {'pinhole': 'perspective'}.get(scene.camera.model, scene.camera.model)
-    seg = TimedSegmenter(adopted, camera_model=camera)
+    seg = TimedSegmenter(adopted, camera_model=segmenter_camera(scene))
     frames = []
     for k, (ids, u, v, sigma, labels) in enumerate(klt_frames(scene, 90) if images else feature_frames(scene, 90)):
         if k not in behind_of:
             continue
         res = seg.process(ids, u, v, sigma, stamp=(k + 1) * FRAME_NS, behind=behind and behind_of[k])
-        if res is None:
-            continue
-        truth = dict(zip(ids.tolist(), labels.tolist()))
-        frames.append(ReplayFrame((k + 1) * FRAME_NS, res.labels, np.array([truth[i] for i in res.ids.tolist()]),
-                                  dict(zip(res.object_ids.tolist(), res.rotations)), scene.poses(k)[0]))
+        if res is not None:
+            frames.append(replay_frame(k, ids, labels, res, scene))
     seg.close()
-    return score_replay(frames), seg.unrecorded_fits
+    return score_replay(frames), len(seg.unrecorded)
 
 
 def record(scene_name, seed, images, runs, workdir):

@@ -2541,11 +2541,9 @@ class OnlineSegmenter:
                 # body's tracks, kept as the plane "lost" them: transparent 123, 14.5 deg).
                 model = None
                 self._pose_models.pop(int(obj), None)
-            # (Behind the camera, a hiding object's plain shape is refitted all the same: the
-            # shape it will be kept with is chosen now, _light_pose.)
-            refit_now = int(obj) == due_obj or (light and model is not None and not model.kept
-                                                and self._hiding(int(obj)))
-            if model is not None and not refit_now:
+            # (Behind the camera only a hiding object's plain shape gets here, to be refitted:
+            # the shape it will be kept with is chosen now, _light_pose.)
+            if model is not None and int(obj) != due_obj and not light:
                 inc = self._pose_from_model(model, check, in_obj, int(obj))
                 if inc is not None:
                     translations[k] = inc[1]
