@@ -358,7 +358,7 @@ def test_a_hiding_box_does_not_take_the_jump_of_a_fit_shorter_than_its_shapes(mo
     assert far_median() > 4.0
 
 
-def test_a_hiding_box_is_posed_through_the_pose_filter():
+def test_a_hiding_box_is_posed_through_the_pose_filter(monkeypatch):
     # Occlusion feature tracks, seed 18: while the near box covers the far one, the fits of its
     # few tracks left misled its pose frame to frame; the pose filter, published for hiding
     # objects only (hiding_accel_std), carries it. Measured: median 3.2 deg (2.8 before the
@@ -367,6 +367,9 @@ def test_a_hiding_box_is_posed_through_the_pose_filter():
         scores, _ = replay('occlusion', 18, frames=90, size=(640, 480), poses=True, **params)
         return pose_medians(scores)[0]
     assert far_median() <= 3.5
+    # (Without the filter its kept shape, once few of its own points are left, is now posed
+    # through its newer tracks (_pose_from_extension): 1.8. Without either, as before.)
+    monkeypatch.setattr(OnlineSegmenter, '_pose_from_extension', lambda self, *a: None)
     assert far_median(hiding_accel_std=0.0) > 4.5
 
 
@@ -605,6 +608,9 @@ def test_a_leaving_box_is_posed_from_its_last_few_shape_points_before_a_fit_of_o
     # tracks in view: 1.5 deg.
     assert pose_medians(replay_late('enter-leave', 181, 3, poses=True))[2] <= 2.0
     monkeypatch.setattr(online, '_KEPT_POSE_POINTS', online._POSE_MEMBERS)
+    # (Posed through its newer tracks once fewer than 6 shape points are left,
+    # _pose_from_extension, it is 1.5 even so; without that, as it was.)
+    monkeypatch.setattr(OnlineSegmenter, '_pose_from_extension', lambda self, *a: None)
     assert pose_medians(replay_late('enter-leave', 181, 3, poses=True))[2] >= 4.0
 
 
@@ -646,3 +652,14 @@ def test_a_segmenter_behind_the_camera_still_refits_a_box_as_it_begins_to_leave(
     assert pose_medians(replay_late('enter-leave', 241, 3, poses=True, behind=behind))[2] <= 3.3
     monkeypatch.setattr(OnlineSegmenter, '_light_pose', _old_light_pose)
     assert pose_medians(replay_late('enter-leave', 241, 3, poses=True, behind=behind))[2] >= 4.5
+
+
+def test_a_hiding_box_whose_own_points_left_is_posed_through_its_newer_tracks(monkeypatch):
+    # Occlusion feature tracks seed 250, fits 3 frames late: the far box's kept shape had 11,
+    # 9, 8, 6, then 2 of its own points in view as it went behind the near box, and none of the
+    # tracks born on its visible face had joined the shape. Posed from window fits of that one
+    # face instead it drifted 11 deg in 10 frames: median 30-frame error 3.6 deg. Adjusted
+    # with its newer tracks from the last published rotation (_pose_from_extension): 2.0.
+    assert pose_medians(replay_late('occlusion', 250, 3, poses=True))[0] <= 2.5
+    monkeypatch.setattr(OnlineSegmenter, '_pose_from_extension', lambda self, *a: None)
+    assert pose_medians(replay_late('occlusion', 250, 3, poses=True))[0] >= 3.0

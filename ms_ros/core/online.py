@@ -2166,7 +2166,11 @@ class OnlineSegmenter:
             inc = newest_pose(model, check.ids[in_obj], check.u[in_obj], check.v[in_obj], self._pose_camera,
                               min_points=least, prior=prior)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
-            return None
+            inc = None
+        if kept and prior is not None and (inc is None or inc[3] < least):
+            # Too few of the shape's own points left for newest_pose: the newer tracks the
+            # kept frames were adjusted with pose the frame (_pose_from_extension).
+            return self._pose_from_extension(obj, model, check, in_obj, prior)
         if inc is None or inc[3] < (least if kept else 0.5 * n_obj) or not np.all(np.isfinite(inc[0])):
             return None
         bound = self.pose_residual_factor * model.residual + model.sigma
@@ -2186,6 +2190,43 @@ class OnlineSegmenter:
                 inc = plain
         return inc if inc[2] <= bound else None
 
+    def _pose_from_extension(self, obj, model, check, in_obj, prior):
+        """The newest frame of a kept model whose own points have (almost) all left the view,
+        posed by adjusting it with the model's recorded frames and the object's newer tracks
+        (_extend_model), from the last published rotation `prior`; None when too few of those
+        tracks were seen in the recorded frames or they do not fit.
+
+        The newer tracks' points are triangulated from the recorded frames, which the shape's
+        own points fixed while they were in view, so they carry its gauge on. (Occlusion
+        features seed 250: the far box's kept shape had 11, 9, 8, 6, then 2 of its points in
+        view as it went behind the near one, while the tracks born on its visible face (40)
+        were too young or turned too little to join the shape. Without its shape it was posed
+        from window fits of that one face over 7-8 frames and drifted 11 deg in 10 frames.)
+        """
+        if not model.frames or int(in_obj.sum()) < _POSE_MEMBERS:
+            return None
+        ids, u, v = check.ids[in_obj], check.u[in_obj], check.v[in_obj]
+        last_stamp, _, scale, c_last = model.frames[-1]
+        row = int(np.searchsorted(self.window.stamps, last_stamp))
+        if row >= self.window.stamps.size or self.window.stamps[row] != last_stamp:
+            return None
+        before = self.window.trajectories(ids)[row]              # (n, 2) in the last recorded frame
+        moved = np.isfinite(before).all(axis=1)
+        if moved.sum() < _POSE_MEMBERS:
+            return None
+        # The image offset moves with the tracks seen in both frames.
+        shift = np.median(np.column_stack([u, v])[moved] - before[moved], axis=0)
+        c = np.asarray(c_last, float) + shift
+        model.scale = float(scale)
+        depth = 1.0 if self._pose_camera == 'orthographic' else 1.0 / float(scale)
+        seed = (np.asarray(prior, float), np.array([u.mean(), v.mean(), depth]), np.inf, 0)
+        inc = self._extend_model(obj, model, check, in_obj, seed, offset=c)
+        bound = self.pose_residual_factor * model.residual + model.sigma
+        if not (np.isfinite(inc[2]) and inc[2] <= bound and np.all(np.isfinite(inc[0]))):
+            del model.frames[-1:]
+            return None
+        return inc
+
     def _record_pose(self, obj, stamp, inc, model, check, in_obj):
         """Publish the rotation newest_pose found from model (inc), with its information."""
         info = (model_information(model, inc[0], check.ids[in_obj], inc[2], self._pose_camera)
@@ -2196,7 +2237,7 @@ class OnlineSegmenter:
         """Whether obj's published rotation is the pose filter's (pose_accel_std, hiding_accel_std)."""
         return self._smooth_all or self._hiding(obj)
 
-    def _extend_model(self, obj, model, check, in_obj, inc):
+    def _extend_model(self, obj, model, check, in_obj, inc, offset=None):
         """Record this frame's pose (inc, newest_pose's) in a kept model, adjust the frames it
         recorded together with the object's newer tracks (adjust_kept_frames), and return inc
         with the adjusted rotation and the rms error of all those tracks in this frame; inc as
@@ -2204,7 +2245,7 @@ class OnlineSegmenter:
         the rest is hidden so join the shape, which would otherwise have too few points to pose
         the object once those of the fit it came from are gone."""
         ids, u, v = check.ids[in_obj], check.u[in_obj], check.v[in_obj]
-        _, c = frame_projection(model, inc[0], ids, u, v)
+        c = frame_projection(model, inc[0], ids, u, v)[1] if offset is None else offset
         model.frames.append((int(check.stamp), inc[0], float(model.scale), c))
         del model.frames[:-self.F]
         # Only frames still in the window have their tracks there.
