@@ -663,3 +663,13 @@ def test_a_hiding_box_whose_own_points_left_is_posed_through_its_newer_tracks(mo
     assert pose_medians(replay_late('occlusion', 250, 3, poses=True))[0] <= 2.5
     monkeypatch.setattr(OnlineSegmenter, '_pose_from_extension', lambda self, *a: None)
     assert pose_medians(replay_late('occlusion', 250, 3, poses=True))[0] >= 3.0
+
+
+def test_a_leaving_box_seen_through_one_face_keeps_the_turn_it_had_in_view(monkeypatch):
+    # Enter-leave feature tracks seed 248, fits 3 frames late: posed from its kept shape's last
+    # 7-17 points, all on one face, the leaving box turned 0.4-0.6 deg a frame about the
+    # image's vertical where it turned 0.15: 3.2 deg. With the acceleration prior of its kept
+    # frames at the level it showed in view (_KEPT_ACCEL_FACTOR 1, not 2): 2.2.
+    assert pose_medians(replay_late('enter-leave', 248, 3, poses=True))[2] <= 2.6
+    monkeypatch.setattr(online, '_KEPT_ACCEL_FACTOR', 2.0)
+    assert pose_medians(replay_late('enter-leave', 248, 3, poses=True))[2] >= 2.9

@@ -800,8 +800,12 @@ _EXTEND_FRAMES = 8
 # when that history is too short. Measured levels: the scenes' boxes 3-6e-4 (1.6-3.5e-3 where
 # their window fits were poor), test_online's wobbling bodies 7-9e-3. A fixed std had to serve
 # both: offline (enter-leave, occlusion, 22 seeds), passes 34 at 0.01, 35 at 0.002, 37 at 0.001
-# and 0.0005, while the wobbling bodies went 0.5-0.8 -> 2.1-3.2 deg at 0.002.
-_KEPT_ACCEL_FACTOR = 2.0
+# and 0.0005, while the wobbling bodies went 0.5-0.8 -> 2.1-3.2 deg at 0.002. Factor 1 rather
+# than 2: a leaving box posed from its last 7-17 points on one face turned 0.4-0.6 deg a frame
+# about the image's vertical where it turned 0.15 (enter-leave features 248, fits 3 frames late:
+# 3.2 -> 2.2 deg); over 64 feature and 24 image runs of those scenes and 24 more of new seeds
+# otherwise within 0.2 deg either way.
+_KEPT_ACCEL_FACTOR = 1.0
 _KEPT_ACCEL_MIN = 5e-4
 _KEPT_ACCEL_MAX = 0.01
 # During the first model's grace, a window shorter than this share of the longest span fitted
