@@ -2247,7 +2247,8 @@ class OnlineSegmenter:
         with the adjusted rotation and the rms error of all those tracks in this frame; inc as
         it was when there is nothing to adjust. Features born on the part still in view while
         the rest is hidden so join the shape, which would otherwise have too few points to pose
-        the object once those of the fit it came from are gone."""
+        the object once those of the fit it came from are gone. offset: the frame's image
+        offset c, for a frame seeded without the shape's points (_pose_from_extension)."""
         ids, u, v = check.ids[in_obj], check.u[in_obj], check.v[in_obj]
         c = frame_projection(model, inc[0], ids, u, v)[1] if offset is None else offset
         model.frames.append((int(check.stamp), inc[0], float(model.scale), c))
