@@ -358,6 +358,12 @@ def test_a_hiding_box_does_not_take_the_jump_of_a_fit_shorter_than_its_shapes(mo
     assert far_median() > 4.0
 
 
+def _no_extension(self, *args):
+    """OnlineSegmenter._pose_from_extension switched off: a kept shape with too few of its
+    own points in view gives no pose."""
+    return None
+
+
 def test_a_hiding_box_is_posed_through_the_pose_filter(monkeypatch):
     # Occlusion feature tracks, seed 18: while the near box covers the far one, the fits of its
     # few tracks left misled its pose frame to frame; the pose filter, published for hiding
@@ -369,7 +375,7 @@ def test_a_hiding_box_is_posed_through_the_pose_filter(monkeypatch):
     assert far_median() <= 3.5
     # (Without the filter its kept shape, once few of its own points are left, is now posed
     # through its newer tracks (_pose_from_extension): 1.8. Without either, as before.)
-    monkeypatch.setattr(OnlineSegmenter, '_pose_from_extension', lambda self, *a: None)
+    monkeypatch.setattr(OnlineSegmenter, '_pose_from_extension', _no_extension)
     assert far_median(hiding_accel_std=0.0) > 4.5
 
 
@@ -610,7 +616,7 @@ def test_a_leaving_box_is_posed_from_its_last_few_shape_points_before_a_fit_of_o
     monkeypatch.setattr(online, '_KEPT_POSE_POINTS', online._POSE_MEMBERS)
     # (Posed through its newer tracks once fewer than 6 shape points are left,
     # _pose_from_extension, it is 1.5 even so; without that, as it was.)
-    monkeypatch.setattr(OnlineSegmenter, '_pose_from_extension', lambda self, *a: None)
+    monkeypatch.setattr(OnlineSegmenter, '_pose_from_extension', _no_extension)
     assert pose_medians(replay_late('enter-leave', 181, 3, poses=True))[2] >= 4.0
 
 
@@ -661,7 +667,7 @@ def test_a_hiding_box_whose_own_points_left_is_posed_through_its_newer_tracks(mo
     # face instead it drifted 11 deg in 10 frames: median 30-frame error 3.6 deg. Adjusted
     # with its newer tracks from the last published rotation (_pose_from_extension): 2.0.
     assert pose_medians(replay_late('occlusion', 250, 3, poses=True))[0] <= 2.5
-    monkeypatch.setattr(OnlineSegmenter, '_pose_from_extension', lambda self, *a: None)
+    monkeypatch.setattr(OnlineSegmenter, '_pose_from_extension', _no_extension)
     assert pose_medians(replay_late('occlusion', 250, 3, poses=True))[0] >= 3.0
 
 

@@ -2171,13 +2171,13 @@ class OnlineSegmenter:
                               min_points=least, prior=prior)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
             inc = None
+        bound = self.pose_residual_factor * model.residual + model.sigma
         if kept and prior is not None and (inc is None or inc[3] < least):
             # Too few of the shape's own points left for newest_pose: the newer tracks the
             # kept frames were adjusted with pose the frame (_pose_from_extension).
-            return self._pose_from_extension(obj, model, check, in_obj, prior)
+            return self._pose_from_extension(obj, model, check, in_obj, prior, bound)
         if inc is None or inc[3] < (least if kept else 0.5 * n_obj) or not np.all(np.isfinite(inc[0])):
             return None
-        bound = self.pose_residual_factor * model.residual + model.sigma
         if kept:
             # Adjusted with the object's newer tracks, the frame is judged by how they all fit:
             # the few points of the shape left in view may fit a drifting pose well enough.
@@ -2194,11 +2194,11 @@ class OnlineSegmenter:
                 inc = plain
         return inc if inc[2] <= bound else None
 
-    def _pose_from_extension(self, obj, model, check, in_obj, prior):
+    def _pose_from_extension(self, obj, model, check, in_obj, prior, bound):
         """The newest frame of a kept model whose own points have (almost) all left the view,
         posed by adjusting it with the model's recorded frames and the object's newer tracks
         (_extend_model), from the last published rotation `prior`; None when too few of those
-        tracks were seen in the recorded frames or they do not fit.
+        tracks were seen in the recorded frames or they fit worse than `bound` px rms.
 
         The newer tracks' points are triangulated from the recorded frames, which the shape's
         own points fixed while they were in view, so they carry its gauge on. (Occlusion
@@ -2221,11 +2221,11 @@ class OnlineSegmenter:
         # The image offset moves with the tracks seen in both frames.
         shift = np.median(np.column_stack([u, v])[moved] - before[moved], axis=0)
         c = np.asarray(c_last, float) + shift
+        # (newest_pose may have set the scale of a pose it then failed to give.)
         model.scale = float(scale)
         depth = 1.0 if self._pose_camera == 'orthographic' else 1.0 / float(scale)
         seed = (np.asarray(prior, float), np.array([u.mean(), v.mean(), depth]), np.inf, 0)
         inc = self._extend_model(obj, model, check, in_obj, seed, offset=c)
-        bound = self.pose_residual_factor * model.residual + model.sigma
         if not (np.isfinite(inc[2]) and inc[2] <= bound and np.all(np.isfinite(inc[0]))):
             del model.frames[-1:]
             return None
